@@ -1,0 +1,26 @@
+"""terl-wrappers: Trajectory Entropy Reinforcement Learning for any Gymnasium environment."""
+
+from terl_wrappers.entropy_model import (
+    EntropyModelConfig,
+    NumpyEntropyModel,
+    TrajectoryEntropyModel,
+)
+from terl_wrappers.envs import PAPER_DMC_TASKS, TaskInfo, make_env, paper_alpha
+from terl_wrappers.online_trainer import OnlineEntropyTrainer, TrainingConfig
+from terl_wrappers.wrappers import TrajectoryEntropyWrapper
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "PAPER_DMC_TASKS",
+    "EntropyModelConfig",
+    "NumpyEntropyModel",
+    "OnlineEntropyTrainer",
+    "TaskInfo",
+    "TrainingConfig",
+    "TrajectoryEntropyModel",
+    "TrajectoryEntropyWrapper",
+    "__version__",
+    "make_env",
+    "paper_alpha",
+]

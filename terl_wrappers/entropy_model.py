@@ -1,0 +1,247 @@
+"""The encoder and action predictor whose log-likelihood bounds the trajectory entropy.
+
+TERL (You, Wang and Liu) bounds the entropy of an action trajectory given the state trajectory,
+``H(a_{1:T-1} | z_{1:T})``, from above by ``-E[sum_t log q(a_t | z_t, z_{t+1}, a_{t-1})]``, where
+``z = e(s)`` is a learned encoder and ``q`` a learned action predictor. This module holds both
+networks, the log-likelihood, its training loss and a bits-per-step view. The wrapper and
+``cleanrl_scripts/sac_terl.py`` both use it, so the model is written once.
+
+Actions are expected in the normalized range ``[-1, 1]`` (see
+:class:`terl_wrappers.spaces.ActionNormalizer`); at the first step of an episode the predictor is
+given a zero previous action.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+LOG_2 = math.log(2.0)
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+@dataclass(frozen=True)
+class EntropyModelConfig:
+    """Shape of a :class:`TrajectoryEntropyModel`.
+
+    Attributes:
+        obs_dim: Size of the flat observation vector the encoder reads.
+        action_dim: Size of the (normalized) action vector the predictor models.
+        latent_dim: Size of ``z = e(s)``; the paper uses 30.
+        hidden_dim: Width of every hidden layer; the paper uses 256.
+        num_layers: Linear layers per network (the paper's "3-layer MLP": two hidden layers).
+        log_std_min: Lower bound of the predictor's log standard deviation. Without a bound the
+            log-likelihood grows without limit once the predictor becomes sharp.
+        log_std_max: Upper bound of the predictor's log standard deviation.
+    """
+
+    obs_dim: int
+    action_dim: int
+    latent_dim: int = 30
+    hidden_dim: int = 256
+    num_layers: int = 3
+    log_std_min: float = -5.0
+    log_std_max: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("obs_dim", "action_dim", "latent_dim", "hidden_dim"):
+            value = getattr(self, name)
+            if not isinstance(value, int | np.integer) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.num_layers < 2:
+            raise ValueError(f"num_layers must be at least 2, got {self.num_layers}")
+        if not (
+            math.isfinite(self.log_std_min)
+            and math.isfinite(self.log_std_max)
+            and self.log_std_min < self.log_std_max
+        ):
+            raise ValueError(
+                "log_std_min and log_std_max must be finite with log_std_min < log_std_max, "
+                f"got ({self.log_std_min}, {self.log_std_max})"
+            )
+
+    def to_dict(self) -> dict[str, int | float]:
+        """The configuration as plain Python values (for checkpoints)."""
+        return asdict(self)
+
+
+def mlp(in_dim: int, hidden_dim: int, out_dim: int, num_layers: int) -> nn.Sequential:
+    """A ReLU MLP with ``num_layers`` linear layers and orthogonal initialization.
+
+    Orthogonal weights and zero biases follow the SAC code base the paper builds on.
+    """
+    dims = [in_dim] + [hidden_dim] * (num_layers - 1) + [out_dim]
+    layers: list[nn.Module] = []
+    for i, (d_in, d_out) in enumerate(zip(dims[:-1], dims[1:], strict=True)):
+        linear = nn.Linear(d_in, d_out)
+        nn.init.orthogonal_(linear.weight)
+        nn.init.zeros_(linear.bias)
+        layers.append(linear)
+        if i < num_layers - 1:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+def squash_log_std(raw: torch.Tensor, low: float, high: float) -> torch.Tensor:
+    """Map an unbounded network output smoothly into ``[low, high]`` (tanh, as pytorch_sac)."""
+    return low + 0.5 * (high - low) * (torch.tanh(raw) + 1.0)
+
+
+class TrajectoryEntropyModel(nn.Module):
+    """Encoder ``z = e(s)`` and Gaussian action predictor ``q(a_t | z_t, z_{t+1}, a_{t-1})``.
+
+    Args:
+        config: The networks' shape; see :class:`EntropyModelConfig`.
+
+    Example:
+        >>> import torch
+        >>> from terl_wrappers import EntropyModelConfig, TrajectoryEntropyModel
+        >>> _ = torch.manual_seed(0)
+        >>> model = TrajectoryEntropyModel(EntropyModelConfig(obs_dim=17, action_dim=6))
+        >>> obs, next_obs = torch.randn(4, 17), torch.randn(4, 17)
+        >>> action, prev_action = torch.rand(4, 6) * 2 - 1, torch.zeros(4, 6)
+        >>> model.log_prob(obs, action, next_obs, prev_action).shape
+        torch.Size([4])
+        >>> loss = model.loss(obs, action, next_obs, prev_action)
+        >>> loss.backward()
+    """
+
+    def __init__(self, config: EntropyModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        c = config
+        self.encoder = mlp(c.obs_dim, c.hidden_dim, c.latent_dim, c.num_layers)
+        self.predictor = mlp(
+            2 * c.latent_dim + c.action_dim, c.hidden_dim, 2 * c.action_dim, c.num_layers
+        )
+
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        """The latent state ``z = e(s)`` of a batch of flat observations."""
+        return self.encoder(obs)
+
+    def predict(
+        self, z: torch.Tensor, next_z: torch.Tensor, prev_action: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and bounded log standard deviation of ``q(. | z_t, z_{t+1}, a_{t-1})``."""
+        out = self.predictor(torch.cat([z, next_z, prev_action], dim=-1))
+        mean, raw_log_std = out.chunk(2, dim=-1)
+        log_std = squash_log_std(raw_log_std, self.config.log_std_min, self.config.log_std_max)
+        return mean, log_std
+
+    def log_prob_latent(
+        self,
+        z: torch.Tensor,
+        action: torch.Tensor,
+        next_z: torch.Tensor,
+        prev_action: torch.Tensor,
+    ) -> torch.Tensor:
+        """``log q(a_t | z_t, z_{t+1}, a_{t-1})`` in nats, summed over action dimensions."""
+        mean, log_std = self.predict(z, next_z, prev_action)
+        return gaussian_log_prob(action, mean, log_std)
+
+    def log_prob(
+        self,
+        obs: torch.Tensor,
+        action: torch.Tensor,
+        next_obs: torch.Tensor,
+        prev_action: torch.Tensor,
+    ) -> torch.Tensor:
+        """``log q(a_t | e(s_t), e(s_{t+1}), a_{t-1})`` in nats for a batch, shape ``(B,)``.
+
+        Both observations go through the encoder in one pass.
+        """
+        z, next_z = self.encode(torch.cat([obs, next_obs], dim=0)).chunk(2, dim=0)
+        return self.log_prob_latent(z, action, next_z, prev_action)
+
+    def loss(
+        self,
+        obs: torch.Tensor,
+        action: torch.Tensor,
+        next_obs: torch.Tensor,
+        prev_action: torch.Tensor,
+    ) -> torch.Tensor:
+        """Mean negative log-likelihood, the variational bound's training loss (nats/step)."""
+        return -self.log_prob(obs, action, next_obs, prev_action).mean()
+
+    def bits(
+        self,
+        obs: torch.Tensor,
+        action: torch.Tensor,
+        next_obs: torch.Tensor,
+        prev_action: torch.Tensor,
+    ) -> torch.Tensor:
+        """``-log2 q`` per step: the bound on trajectory entropy in bits per step.
+
+        Continuous actions have a density, not a probability, so this differential quantity can
+        be negative once the predictor is sharper than a unit-width interval per dimension.
+        """
+        return -self.log_prob(obs, action, next_obs, prev_action) / LOG_2
+
+
+def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    """Diagonal Gaussian log density summed over the last dimension."""
+    z = (x - mean) * torch.exp(-log_std)
+    return (-0.5 * z.pow(2) - log_std - _HALF_LOG_2PI).sum(dim=-1)
+
+
+class NumpyEntropyModel:
+    """Single-sample inference for a :class:`TrajectoryEntropyModel` in NumPy.
+
+    A per-step forward in torch costs about twice as much as in NumPy on a CPU, and the wrapper
+    runs one every environment step. For a model on the CPU the arrays here are views of the torch
+    parameters, so optimizer steps show up without copying; for other devices call
+    :meth:`refresh` after each update.
+    """
+
+    def __init__(self, model: TrajectoryEntropyModel) -> None:
+        self._model = model
+        self._config = model.config
+        self.refresh()
+
+    @property
+    def shares_memory(self) -> bool:
+        """Whether the arrays are views of the torch parameters (CPU models)."""
+        return next(self._model.parameters()).device.type == "cpu"
+
+    def refresh(self) -> None:
+        """Take the model's current weights (needed only when not :attr:`shares_memory`)."""
+        self._encoder = _linear_layers(self._model.encoder)
+        self._predictor = _linear_layers(self._model.predictor)
+
+    def encode(self, obs: np.ndarray) -> np.ndarray:
+        """``z = e(s)`` of one flat float32 observation."""
+        return _forward(self._encoder, obs)
+
+    def log_prob(
+        self, z: np.ndarray, action: np.ndarray, next_z: np.ndarray, prev_action: np.ndarray
+    ) -> float:
+        """``log q(a_t | z_t, z_{t+1}, a_{t-1})`` in nats for one step."""
+        out = _forward(self._predictor, np.concatenate((z, next_z, prev_action)))
+        a = self._config.action_dim
+        mean, raw = out[:a], out[a:]
+        low, high = self._config.log_std_min, self._config.log_std_max
+        log_std = low + 0.5 * (high - low) * (np.tanh(raw) + 1.0)
+        scaled = (action - mean) * np.exp(-log_std)
+        return float(-0.5 * scaled.dot(scaled) - log_std.sum() - a * _HALF_LOG_2PI)
+
+
+def _linear_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
+    return [
+        (m.weight.detach().cpu().numpy(), m.bias.detach().cpu().numpy())
+        for m in net
+        if isinstance(m, nn.Linear)
+    ]
+
+
+def _forward(layers: Sequence[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
+    last = len(layers) - 1
+    for i, (weight, bias) in enumerate(layers):
+        x = weight @ x + bias
+        if i < last:
+            np.maximum(x, 0.0, out=x)
+    return x

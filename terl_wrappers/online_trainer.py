@@ -1,0 +1,201 @@
+"""Online training of the entropy model from the transitions a wrapper sees."""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from terl_wrappers.entropy_model import (
+    EntropyModelConfig,
+    NumpyEntropyModel,
+    TrajectoryEntropyModel,
+)
+from terl_wrappers.io import atomic_torch_save, load_torch_file
+
+CHECKPOINT_FORMAT = "terl-wrappers/entropy-model"
+CHECKPOINT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """How the entropy model learns online.
+
+    Attributes:
+        learning_rate: Adam learning rate (the paper's TERL lr, 1e-4).
+        batch_size: Transitions per gradient update.
+        buffer_size: Transitions kept; the oldest are overwritten.
+        learning_starts: Transitions to collect before the first update.
+        train_every: One round of updates every this many stored transitions.
+        gradient_steps: Updates per round.
+    """
+
+    learning_rate: float = 1e-4
+    batch_size: int = 256
+    buffer_size: int = 100_000
+    learning_starts: int = 1_000
+    train_every: int = 4
+    gradient_steps: int = 1
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
+        for name in ("batch_size", "buffer_size", "train_every", "gradient_steps"):
+            value = getattr(self, name)
+            if not isinstance(value, int | np.integer) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not isinstance(self.learning_starts, int | np.integer) or self.learning_starts < 0:
+            raise ValueError(f"learning_starts must be >= 0, got {self.learning_starts!r}")
+
+
+class OnlineEntropyTrainer:
+    """A :class:`TrajectoryEntropyModel`, its Adam optimizer and a ring buffer of transitions.
+
+    Each transition is ``(s_t, a_t, s_{t+1}, a_{t-1})`` with flat float32 observations and
+    normalized actions. The wrappers decide what is a valid transition; this class stores,
+    samples and trains.
+
+    Args:
+        model_config: Shape of the networks.
+        training: How to train; see :class:`TrainingConfig`.
+        device: Torch device for the model and its updates.
+        seed: Seeds the network initialization and the replay sampling. The global torch RNG is
+            left untouched.
+    """
+
+    def __init__(
+        self,
+        model_config: EntropyModelConfig,
+        training: TrainingConfig | None = None,
+        device: str | torch.device = "cpu",
+        seed: int | None = None,
+    ) -> None:
+        self.model_config = model_config
+        self.training = training or TrainingConfig()
+        self.device = torch.device(device)
+        with torch.random.fork_rng(devices=[]):
+            if seed is not None:
+                torch.manual_seed(seed)
+            self.model = TrajectoryEntropyModel(model_config).to(self.device)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.training.learning_rate)
+        self.fast = NumpyEntropyModel(self.model)
+        self._rng = np.random.default_rng(seed)
+
+        capacity, obs_dim, act_dim = (
+            self.training.buffer_size,
+            model_config.obs_dim,
+            model_config.action_dim,
+        )
+        self._obs = np.zeros((capacity, obs_dim), dtype=np.float32)
+        self._next_obs = np.zeros((capacity, obs_dim), dtype=np.float32)
+        self._action = np.zeros((capacity, act_dim), dtype=np.float32)
+        self._prev_action = np.zeros((capacity, act_dim), dtype=np.float32)
+        self._size = 0
+        self._cursor = 0
+        self._since_round = 0
+        self.num_updates = 0
+        self.num_added = 0
+        self.last_loss = math.nan
+
+    def __len__(self) -> int:
+        return self._size
+
+    def add(
+        self,
+        obs: np.ndarray,
+        action: np.ndarray,
+        next_obs: np.ndarray,
+        prev_action: np.ndarray,
+    ) -> bool:
+        """Store one transition; run a round of updates when one is due.
+
+        Returns:
+            Whether the model's weights changed.
+        """
+        i = self._cursor
+        self._obs[i] = obs
+        self._action[i] = action
+        self._next_obs[i] = next_obs
+        self._prev_action[i] = prev_action
+        self._cursor = (i + 1) % self.training.buffer_size
+        self._size = min(self._size + 1, self.training.buffer_size)
+        self.num_added += 1
+        self._since_round += 1
+        if self._size < max(self.training.learning_starts, 1):
+            return False
+        if self._since_round < self.training.train_every:
+            return False
+        self._since_round = 0
+        for _ in range(self.training.gradient_steps):
+            self.update()
+        return True
+
+    def update(self) -> float:
+        """One gradient step on the NLL of a sampled batch; returns the batch's loss (nats)."""
+        if self._size == 0:
+            raise RuntimeError("cannot update the entropy model before any transition is stored")
+        idx = self._rng.integers(0, self._size, size=self.training.batch_size)
+        batch = [
+            torch.from_numpy(a[idx]).to(self.device)
+            for a in (self._obs, self._action, self._next_obs, self._prev_action)
+        ]
+        loss = self.model.loss(*batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        if not self.fast.shares_memory:
+            self.fast.refresh()
+        self.num_updates += 1
+        self.last_loss = float(loss.detach())
+        return self.last_loss
+
+    def state_dict(self) -> dict[str, object]:
+        """Model, optimizer and counters as plain values and tensors (no replay buffer)."""
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "version": CHECKPOINT_VERSION,
+            "model_config": self.model_config.to_dict(),
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "num_updates": self.num_updates,
+        }
+
+    def load_state_dict(self, state: dict[str, object], *, source: str = "checkpoint") -> None:
+        """Restore what :meth:`state_dict` gave; the shapes must match this trainer's."""
+        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"{source} is not a terl-wrappers entropy-model checkpoint")
+        if state.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(
+                f"{source} has checkpoint version {state.get('version')}, "
+                f"this terl-wrappers reads version {CHECKPOINT_VERSION}"
+            )
+        saved = state["model_config"]
+        current = self.model_config.to_dict()
+        if saved != current:
+            diff = ", ".join(
+                f"{k}: saved {saved.get(k)!r} vs here {current[k]!r}"
+                for k in current
+                if saved.get(k) != current[k]
+            )
+            raise ValueError(
+                f"{source} was made for other spaces or another model shape ({diff}); "
+                "build the wrapper on the same environment and model settings to load it"
+            )
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.num_updates = int(state["num_updates"])
+        self.fast.refresh()
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write model and optimizer to ``path`` atomically."""
+        return atomic_torch_save(self.state_dict(), path)
+
+    def load(self, path: str | os.PathLike[str]) -> None:
+        """Read a file written by :meth:`save` (for the same spaces and model shape)."""
+        self.load_state_dict(
+            load_torch_file(path, what="entropy-model checkpoint"), source=str(path)
+        )

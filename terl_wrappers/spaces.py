@@ -1,0 +1,107 @@
+"""Fast flattening of observations and normalization of actions for the entropy model."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+
+class ObservationFlattener:
+    """Turns observations of a space into flat float32 vectors, as the encoder reads them.
+
+    Box and Dict-of-Box spaces (DMC through Shimmy) take a fast path; every other space that
+    Gymnasium can flatten to a Box (Discrete, Tuple, nested Dict, ...) goes through
+    :func:`gymnasium.spaces.flatten`.
+
+    Args:
+        space: The observation space.
+        keys: For a Dict space, the keys to use, in this order (default: all, in the space's order).
+
+    Raises:
+        TypeError: If the space cannot be flattened to a Box.
+        KeyError: If a requested key is not in the Dict space.
+    """
+
+    def __init__(self, space: gym.Space[Any], keys: tuple[str, ...] | None = None) -> None:
+        if keys is not None:
+            if not isinstance(space, spaces.Dict):
+                raise TypeError(f"keys can only be chosen for a Dict observation space, got {space}")
+            missing = [k for k in keys if k not in space.spaces]
+            if missing:
+                raise KeyError(f"observation keys {missing} not in {list(space.spaces)}")
+            space = spaces.Dict({k: space.spaces[k] for k in keys})
+        try:
+            flat = spaces.flatten_space(space)
+        except NotImplementedError as err:
+            raise TypeError(
+                f"observation space {space} cannot be flattened into a vector: {err}"
+            ) from err
+        if not isinstance(flat, spaces.Box):
+            raise TypeError(
+                f"observation space {space} flattens to {flat}, not a fixed-size Box; "
+                "the encoder needs fixed-size vector observations"
+            )
+        self.space = space
+        self.dim = int(flat.shape[0])
+        self._box_keys: tuple[str, ...] | None = None
+        if isinstance(space, spaces.Dict) and all(
+            isinstance(s, spaces.Box) for s in space.spaces.values()
+        ):
+            self._box_keys = tuple(space.spaces)
+
+    def __call__(self, obs: Any) -> np.ndarray:
+        """The observation as a contiguous float32 vector of length :attr:`dim`."""
+        if isinstance(self.space, spaces.Box):
+            return np.asarray(obs, dtype=np.float32).reshape(-1)
+        if self._box_keys is not None:
+            return np.concatenate(
+                [np.asarray(obs[k], dtype=np.float32).reshape(-1) for k in self._box_keys]
+            )
+        return np.asarray(spaces.flatten(self.space, obs), dtype=np.float32)
+
+
+class ActionNormalizer:
+    """Maps actions of a Box space onto ``[-1, 1]`` per dimension, clipped.
+
+    Dimensions with an infinite bound cannot be rescaled and pass through unchanged (unclipped).
+
+    Args:
+        space: The action space; must be a :class:`gymnasium.spaces.Box`.
+
+    Raises:
+        TypeError: If the space is not a Box.
+
+    Example:
+        >>> import numpy as np
+        >>> from gymnasium.spaces import Box
+        >>> normalize = ActionNormalizer(Box(low=np.array([0.0, -2.0]), high=np.array([1.0, 2.0])))
+        >>> normalize(np.array([0.75, -2.0]))
+        array([ 0.5, -1. ], dtype=float32)
+    """
+
+    def __init__(self, space: gym.Space[Any]) -> None:
+        if not isinstance(space, spaces.Box):
+            raise TypeError(
+                f"TERL models continuous actions and needs a Box action space, got {space}"
+            )
+        low = space.low.astype(np.float64).reshape(-1)
+        high = space.high.astype(np.float64).reshape(-1)
+        self.dim = int(low.shape[0])
+        self._bounded = np.isfinite(low) & np.isfinite(high) & (high > low)
+        self._all_bounded = bool(self._bounded.all())
+        center = np.where(self._bounded, (high + low) / 2.0, 0.0)
+        half_range = np.where(self._bounded, (high - low) / 2.0, 1.0)
+        self._center = center.astype(np.float32)
+        self._inv_half_range = (1.0 / half_range).astype(np.float32)
+
+    def __call__(self, action: Any) -> np.ndarray:
+        """The action as a float32 vector in ``[-1, 1]`` (bounded dimensions)."""
+        scaled = (np.asarray(action, dtype=np.float32).reshape(-1) - self._center) * (
+            self._inv_half_range
+        )
+        if self._all_bounded:
+            return np.clip(scaled, -1.0, 1.0, out=scaled)
+        return np.where(self._bounded, np.clip(scaled, -1.0, 1.0), scaled).astype(np.float32)

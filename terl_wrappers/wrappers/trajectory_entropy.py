@@ -1,0 +1,294 @@
+"""The algorithm-agnostic TERL reward wrapper."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from terl_wrappers.entropy_model import LOG_2, EntropyModelConfig, TrajectoryEntropyModel
+from terl_wrappers.online_trainer import OnlineEntropyTrainer, TrainingConfig
+from terl_wrappers.spaces import ActionNormalizer, ObservationFlattener
+
+#: ``info`` key: the inner environment's reward ``r_t``.
+INFO_RAW_REWARD = "terl_raw_reward"
+#: ``info`` key: ``log q(a_t | z_t, z_{t+1}, a_{t-1})`` in nats (NaN on a skipped step).
+INFO_LOG_Q = "terl_log_q"
+#: ``info`` key: the bonus ``alpha * log q`` added to the reward (0.0 on a skipped step).
+INFO_BONUS = "terl_bonus"
+#: ``info`` key: ``-log2 q``, the step's bits (NaN on a skipped step).
+INFO_BITS = "terl_bits"
+#: ``info`` key: why the step was neither scored nor trained on, or ``None``.
+INFO_SKIPPED = "terl_skipped"
+#: ``info`` key, set when an episode ends: raw and shaped return, mean bits per step, length.
+INFO_EPISODE = "terl_episode"
+
+
+def _validate_alpha(alpha: float) -> float:
+    if isinstance(alpha, bool) or not isinstance(alpha, int | float | np.floating | np.integer):
+        raise TypeError(f"alpha must be a real number, got {type(alpha).__name__}")
+    alpha = float(alpha)
+    if not math.isfinite(alpha) or alpha < 0:
+        raise ValueError(f"alpha must be finite and >= 0, got {alpha}")
+    return alpha
+
+
+class TrajectoryEntropyWrapper(
+    gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs
+):
+    """Adds TERL's information bonus ``alpha * log q(a_t | z_t, z_{t+1}, a_{t-1})`` to the reward.
+
+    The wrapper owns an encoder ``z = e(s)`` and an action predictor ``q`` (see
+    :class:`~terl_wrappers.TrajectoryEntropyModel`) and trains them online, on its own replay of
+    the transitions it sees, to maximize ``log q``. Any agent that maximizes the shaped reward then
+    also lowers the entropy of its action trajectories given its state trajectories: its actions
+    become predictable. The agent needs no change.
+
+    Observations (Box, or Dict of Box as DMC returns them, or anything Gymnasium can flatten) are
+    flattened to float32 for the encoder; actions are normalized onto ``[-1, 1]`` from the action
+    space's bounds. At the first step of an episode the previous action is zero. Transitions never
+    cross an episode boundary. What the agent receives (observations, actions) is unchanged.
+
+    ``info`` of every step holds :data:`INFO_RAW_REWARD` (``"terl_raw_reward"``),
+    :data:`INFO_LOG_Q` (``"terl_log_q"``, nats), :data:`INFO_BONUS` (``"terl_bonus"``),
+    :data:`INFO_BITS` (``"terl_bits"``) and :data:`INFO_SKIPPED` (``"terl_skipped"``: ``None``, or
+    why a step was neither scored nor trained on, e.g. a non-finite observation from the inner
+    env). At the end of an episode :data:`INFO_EPISODE` (``"terl_episode"``) holds
+    ``raw_return``, ``shaped_return``, ``bits_per_step`` and ``length``.
+
+    Determinism: while training, the weights change between steps, so replaying the same actions
+    gives other rewards and ``check_env``'s step-determinism test cannot hold. Call
+    :meth:`freeze` (and seed the wrapper) to make rewards a fixed function of the transition;
+    frozen, the wrapper passes :func:`gymnasium.utils.env_checker.check_env`.
+
+    Args:
+        env: The environment to wrap; its action space must be a Box.
+        alpha: Weight of the bonus; the paper uses 1e-4 on walker-walk and 1e-5 elsewhere.
+            ``0.0`` returns the raw reward (the model still trains, for diagnostics).
+        learning_starts: Transitions collected before the first update.
+        train_every: One round of updates every this many transitions. Each update costs a few
+            milliseconds on a CPU, so the default amortizes it to well under a millisecond a step.
+        gradient_steps: Updates per round.
+        batch_size: Transitions per update.
+        learning_rate: Adam learning rate of encoder and predictor.
+        buffer_size: Transitions kept for training.
+        latent_dim: Size of ``z``.
+        hidden_dim: Width of the hidden layers of both networks.
+        log_std_bounds: Bounds of the predictor's log standard deviation; the upper bound on
+            ``log q`` per action dimension is ``-log_std_bounds[0] - 0.92``.
+        observation_keys: For Dict observations, the keys the encoder reads (default: all).
+        device: Torch device of the model's updates. Per-step scoring always runs on the CPU.
+        seed: Seeds the model's initialization and its replay sampling.
+
+    Raises:
+        TypeError: If the action space is not a Box, the observation space cannot be flattened
+            into a vector, or alpha is not a number.
+        ValueError: If alpha is negative or not finite, or a training setting is out of range.
+
+    Example:
+        >>> import gymnasium as gym
+        >>> from terl_wrappers import TrajectoryEntropyWrapper
+        >>> env = TrajectoryEntropyWrapper(gym.make("Pendulum-v1"), alpha=0.01, seed=0)
+        >>> obs, info = env.reset(seed=0)
+        >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        >>> reward == info["terl_raw_reward"] + 0.01 * info["terl_log_q"]
+        True
+        >>> round(info["terl_bits"] * -0.6931471805599453, 6) == round(info["terl_log_q"], 6)
+        True
+    """
+
+    def __init__(
+        self,
+        env: gym.Env[Any, Any],
+        alpha: float = 1e-5,
+        *,
+        learning_starts: int = 1_000,
+        train_every: int = 4,
+        gradient_steps: int = 1,
+        batch_size: int = 256,
+        learning_rate: float = 1e-4,
+        buffer_size: int = 100_000,
+        latent_dim: int = 30,
+        hidden_dim: int = 256,
+        log_std_bounds: tuple[float, float] = (-5.0, 2.0),
+        observation_keys: tuple[str, ...] | None = None,
+        device: str | torch.device = "cpu",
+        seed: int | None = None,
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(
+            self,
+            alpha=alpha,
+            learning_starts=learning_starts,
+            train_every=train_every,
+            gradient_steps=gradient_steps,
+            batch_size=batch_size,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            latent_dim=latent_dim,
+            hidden_dim=hidden_dim,
+            log_std_bounds=log_std_bounds,
+            observation_keys=observation_keys,
+            device=str(device),
+            seed=seed,
+        )
+        gym.Wrapper.__init__(self, env)
+        self._alpha = _validate_alpha(alpha)
+        self._normalize_action = ActionNormalizer(env.action_space)
+        self._flatten = ObservationFlattener(env.observation_space, observation_keys)
+        self.trainer = OnlineEntropyTrainer(
+            EntropyModelConfig(
+                obs_dim=self._flatten.dim,
+                action_dim=self._normalize_action.dim,
+                latent_dim=latent_dim,
+                hidden_dim=hidden_dim,
+                log_std_min=float(log_std_bounds[0]),
+                log_std_max=float(log_std_bounds[1]),
+            ),
+            TrainingConfig(
+                learning_rate=learning_rate,
+                batch_size=batch_size,
+                buffer_size=buffer_size,
+                learning_starts=learning_starts,
+                train_every=train_every,
+                gradient_steps=gradient_steps,
+            ),
+            device=device,
+            seed=seed,
+        )
+        self._frozen = False
+        self._zero_action = np.zeros(self._normalize_action.dim, dtype=np.float32)
+        self._begin_episode(None)
+
+    # ----------------------------------------------------------------------------- properties
+    @property
+    def alpha(self) -> float:
+        """Weight of the bonus; may be changed between steps (e.g. by an alpha schedule)."""
+        return self._alpha
+
+    @alpha.setter
+    def alpha(self, value: float) -> None:
+        self._alpha = _validate_alpha(value)
+
+    @property
+    def model(self) -> TrajectoryEntropyModel:
+        """The encoder and action predictor being trained."""
+        return self.trainer.model
+
+    @property
+    def frozen(self) -> bool:
+        """Whether the model is frozen (no storing, no training)."""
+        return self._frozen
+
+    def freeze(self) -> None:
+        """Stop storing transitions and training; rewards become deterministic."""
+        self._frozen = True
+
+    def unfreeze(self) -> None:
+        """Resume storing transitions and training."""
+        self._frozen = False
+
+    # ---------------------------------------------------------------------------- gym methods
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        """Reset the inner env and start a new action history (previous action = zeros)."""
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._begin_episode(obs)
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Step the inner env and return ``r + alpha * log q`` as a Python float."""
+        if self._flat_obs is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        raw_reward = float(reward)
+        next_flat = self._flatten(obs)
+        next_ok = bool(np.isfinite(next_flat).all())
+        normalized = self._normalize_action(action)
+
+        skipped = self._skip_reason(next_ok, raw_reward, normalized)
+        if skipped is None:
+            fast = self.trainer.fast
+            if self._z is None:
+                self._z = fast.encode(self._flat_obs)
+            next_z = fast.encode(next_flat)
+            log_q = fast.log_prob(self._z, normalized, next_z, self._prev_action)
+            bonus = self._alpha * log_q
+            bits = -log_q / LOG_2
+            if not self._frozen and self.trainer.add(
+                self._flat_obs, normalized, next_flat, self._prev_action
+            ):
+                next_z = None  # weights changed: re-encode s_{t+1} with them next step
+            self._z = next_z
+            self._episode_bits += bits
+            self._episode_scored += 1
+        else:
+            log_q = bits = math.nan
+            bonus = 0.0
+            self._z = None
+
+        shaped = raw_reward + bonus
+        self._flat_obs, self._obs_ok = next_flat, next_ok
+        self._prev_action = normalized if np.isfinite(normalized).all() else self._zero_action
+        self._episode_raw += raw_reward
+        self._episode_shaped += shaped
+        self._episode_length += 1
+
+        info = dict(info)
+        info[INFO_RAW_REWARD] = raw_reward
+        info[INFO_LOG_Q] = log_q
+        info[INFO_BONUS] = bonus
+        info[INFO_BITS] = bits
+        info[INFO_SKIPPED] = skipped
+        terminated, truncated = bool(terminated), bool(truncated)
+        if terminated or truncated:
+            info[INFO_EPISODE] = {
+                "raw_return": self._episode_raw,
+                "shaped_return": self._episode_shaped,
+                "bits_per_step": self._episode_bits / max(self._episode_scored, 1),
+                "length": self._episode_length,
+            }
+        return obs, shaped, terminated, truncated, info
+
+    # ----------------------------------------------------------------------------- save/load
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the model and its optimizer to ``path`` atomically (the replay is not saved)."""
+        return self.trainer.save(path)
+
+    def load(self, path: str | os.PathLike[str]) -> None:
+        """Load a file written by :meth:`save` for the same spaces and model settings.
+
+        Raises:
+            FileNotFoundError: If ``path`` does not exist.
+            ValueError: If the file is no such checkpoint or was made for other spaces.
+        """
+        self.trainer.load(path)
+        self._z = None
+
+    # ------------------------------------------------------------------------------- helpers
+    def _begin_episode(self, obs: Any) -> None:
+        self._flat_obs = None if obs is None else self._flatten(obs)
+        self._obs_ok = self._flat_obs is not None and bool(np.isfinite(self._flat_obs).all())
+        self._z = None
+        self._prev_action = self._zero_action
+        self._episode_raw = 0.0
+        self._episode_shaped = 0.0
+        self._episode_bits = 0.0
+        self._episode_scored = 0
+        self._episode_length = 0
+
+    def _skip_reason(self, next_ok: bool, raw_reward: float, action: np.ndarray) -> str | None:
+        if not self._obs_ok:
+            return "non-finite observation before the step"
+        if not next_ok:
+            return "non-finite observation after the step"
+        if not math.isfinite(raw_reward):
+            return "non-finite reward"
+        if not np.isfinite(action).all():
+            return "non-finite action"
+        return None
