@@ -38,7 +38,7 @@ class TrainingConfig:
     batch_size: int = 256
     buffer_size: int = 100_000
     learning_starts: int = 1_000
-    train_every: int = 4
+    train_every: int = 8
     gradient_steps: int = 1
 
     def __post_init__(self) -> None:

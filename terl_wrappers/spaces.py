@@ -28,7 +28,7 @@ class ObservationFlattener:
     def __init__(self, space: gym.Space[Any], keys: tuple[str, ...] | None = None) -> None:
         if keys is not None:
             if not isinstance(space, spaces.Dict):
-                raise TypeError(f"keys can only be chosen for a Dict observation space, got {space}")
+                raise TypeError(f"observation keys need a Dict observation space, got {space}")
             missing = [k for k in keys if k not in space.spaces]
             if missing:
                 raise KeyError(f"observation keys {missing} not in {list(space.spaces)}")
@@ -41,8 +41,8 @@ class ObservationFlattener:
             ) from err
         if not isinstance(flat, spaces.Box):
             raise TypeError(
-                f"observation space {space} flattens to {flat}, not a fixed-size Box; "
-                "the encoder needs fixed-size vector observations"
+                f"observation space {space} cannot be flattened into a fixed-size vector "
+                f"(it flattens to {flat}); the encoder needs fixed-size vector observations"
             )
         self.space = space
         self.dim = int(flat.shape[0])
@@ -77,7 +77,8 @@ class ActionNormalizer:
     Example:
         >>> import numpy as np
         >>> from gymnasium.spaces import Box
-        >>> normalize = ActionNormalizer(Box(low=np.array([0.0, -2.0]), high=np.array([1.0, 2.0])))
+        >>> space = Box(np.array([0.0, -2.0]), np.array([1.0, 2.0]), dtype=np.float64)
+        >>> normalize = ActionNormalizer(space)
         >>> normalize(np.array([0.75, -2.0]))
         array([ 0.5, -1. ], dtype=float32)
     """

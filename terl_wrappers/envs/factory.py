@@ -61,6 +61,17 @@ def register_dm_control() -> None:
         gym.register_envs(shimmy)
 
 
+def _to_float32(obs: np.ndarray) -> np.ndarray:
+    return np.asarray(obs, dtype=np.float32)
+
+
+def _float32_observations(env: gym.Env[Any, Any]) -> gym.Env[Any, Any]:
+    # DtypeObservation would warn about casting the float64 bounds; cast them ourselves.
+    box = env.observation_space
+    space = spaces.Box(box.low.astype(np.float32), box.high.astype(np.float32), dtype=np.float32)
+    return gym.wrappers.TransformObservation(env, _to_float32, space)
+
+
 def make_env(
     env_id: str,
     *,
@@ -79,7 +90,7 @@ def make_env(
     MuJoCo such as ``HalfCheetah-v5``, ``Pendulum-v1``, ``terl/H1Walk-v0`` ...) through
     :func:`gymnasium.make`. Dict observations are flattened (keys in the space's order) and every
     observation is cast to float32. The wrappers, inside out: the env, ``FlattenObservation``,
-    ``DtypeObservation``, ``RecordVideo``, ``RecordEpisodeStatistics`` (so ``info["episode"]``
+    a float32 cast, ``RecordVideo``, ``RecordEpisodeStatistics`` (so ``info["episode"]``
     holds the *raw* return), then :class:`~terl_wrappers.TrajectoryEntropyWrapper` when
     ``terl_alpha`` is given (its ``info["terl_episode"]`` holds the shaped return).
 
@@ -116,7 +127,7 @@ def make_env(
     if not isinstance(env.observation_space, spaces.Box):
         env = gym.wrappers.FlattenObservation(env)
     if env.observation_space.dtype != np.float32:
-        env = gym.wrappers.DtypeObservation(env, np.float32)
+        env = _float32_observations(env)
     if video_folder is not None:
         env = gym.wrappers.RecordVideo(
             env,

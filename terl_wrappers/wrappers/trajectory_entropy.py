@@ -38,9 +38,7 @@ def _validate_alpha(alpha: float) -> float:
     return alpha
 
 
-class TrajectoryEntropyWrapper(
-    gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs
-):
+class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
     """Adds TERL's information bonus ``alpha * log q(a_t | z_t, z_{t+1}, a_{t-1})`` to the reward.
 
     The wrapper owns an encoder ``z = e(s)`` and an action predictor ``q`` (see
@@ -108,7 +106,7 @@ class TrajectoryEntropyWrapper(
         alpha: float = 1e-5,
         *,
         learning_starts: int = 1_000,
-        train_every: int = 4,
+        train_every: int = 8,
         gradient_steps: int = 1,
         batch_size: int = 256,
         learning_rate: float = 1e-4,

@@ -1,0 +1,108 @@
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from terl_wrappers import EntropyModelConfig, NumpyEntropyModel, TrajectoryEntropyModel
+
+
+def make_model(obs_dim: int = 5, action_dim: int = 3, seed: int = 0) -> TrajectoryEntropyModel:
+    torch.manual_seed(seed)
+    return TrajectoryEntropyModel(EntropyModelConfig(obs_dim=obs_dim, action_dim=action_dim))
+
+
+def test_log_prob_matches_hand_computed_gaussian_density():
+    model = make_model(action_dim=2)
+    # Make the predictor constant: mean (0.25, -0.5), raw log std 0 -> log std = (lo + hi) / 2.
+    last = model.predictor[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor([0.25, -0.5, 0.0, 0.0]))
+    lo, hi = model.config.log_std_min, model.config.log_std_max
+    log_std = (lo + hi) / 2
+    std = math.exp(log_std)
+    action = torch.tensor([[0.1, 0.3]])
+    expected = sum(
+        -0.5 * ((a - m) / std) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
+        for a, m in [(0.1, 0.25), (0.3, -0.5)]
+    )
+    obs = torch.randn(1, 5)
+    got = model.log_prob(obs, action, torch.randn(1, 5), torch.zeros(1, 2))
+    assert got.item() == pytest.approx(expected, rel=1e-5)
+    assert model.bits(obs, action, obs, torch.zeros(1, 2)).item() == pytest.approx(
+        -expected / math.log(2), rel=1e-5
+    )
+
+
+def test_log_prob_equals_torch_normal_summed_over_dims():
+    model = make_model()
+    obs, next_obs = torch.randn(8, 5), torch.randn(8, 5)
+    action, prev = torch.rand(8, 3) * 2 - 1, torch.rand(8, 3) * 2 - 1
+    z, next_z = model.encode(obs), model.encode(next_obs)
+    mean, log_std = model.predict(z, next_z, prev)
+    reference = torch.distributions.Normal(mean, log_std.exp()).log_prob(action).sum(-1)
+    torch.testing.assert_close(model.log_prob(obs, action, next_obs, prev), reference)
+
+
+def test_log_std_stays_within_bounds_for_extreme_inputs():
+    model = make_model()
+    z = torch.full((4, 30), 1e4)
+    mean, log_std = model.predict(z, -z, torch.ones(4, 3))
+    assert torch.isfinite(mean).all()
+    assert (log_std >= model.config.log_std_min).all()
+    assert (log_std <= model.config.log_std_max).all()
+
+
+def test_numpy_inference_matches_torch_and_follows_weight_updates():
+    model = make_model()
+    fast = NumpyEntropyModel(model)
+    rng = np.random.default_rng(0)
+    obs, next_obs = rng.normal(size=5).astype(np.float32), rng.normal(size=5).astype(np.float32)
+    action, prev = rng.uniform(-1, 1, 3).astype(np.float32), np.zeros(3, np.float32)
+
+    def torch_log_q() -> float:
+        with torch.no_grad():
+            return model.log_prob(
+                *(torch.from_numpy(x)[None] for x in (obs, action, next_obs, prev))
+            ).item()
+
+    def numpy_log_q() -> float:
+        return fast.log_prob(fast.encode(obs), action, fast.encode(next_obs), prev)
+
+    assert numpy_log_q() == pytest.approx(torch_log_q(), abs=1e-4)
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
+    batch = [torch.randn(16, 5), torch.rand(16, 3), torch.randn(16, 5), torch.rand(16, 3)]
+    before = numpy_log_q()
+    for _ in range(5):
+        optimizer.zero_grad()
+        model.loss(*batch).backward()
+        optimizer.step()
+    assert numpy_log_q() != pytest.approx(before, abs=1e-3)
+    assert numpy_log_q() == pytest.approx(torch_log_q(), abs=1e-4)
+
+
+def test_network_shapes_follow_the_paper():
+    model = make_model(obs_dim=17, action_dim=6)
+    linears = [m for m in model.encoder if isinstance(m, torch.nn.Linear)]
+    assert [(m.in_features, m.out_features) for m in linears] == [(17, 256), (256, 256), (256, 30)]
+    linears = [m for m in model.predictor if isinstance(m, torch.nn.Linear)]
+    assert [(m.in_features, m.out_features) for m in linears] == [(66, 256), (256, 256), (256, 12)]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"obs_dim": 0}, "obs_dim"),
+        ({"latent_dim": -3}, "latent_dim"),
+        ({"num_layers": 1}, "num_layers"),
+        ({"log_std_min": 2.0, "log_std_max": -2.0}, "log_std_min"),
+        ({"log_std_min": -math.inf}, "log_std_min"),
+    ],
+)
+def test_config_rejects_bad_values(kwargs, match):
+    base = {"obs_dim": 4, "action_dim": 2}
+    with pytest.raises(ValueError, match=match):
+        EntropyModelConfig(**{**base, **kwargs})

@@ -1,0 +1,279 @@
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+from gymnasium.utils.env_checker import check_env
+
+from terl_wrappers import TrajectoryEntropyWrapper, make_env
+from terl_wrappers.spaces import ActionNormalizer
+
+
+def torch_log_q(wrapper, obs, action, next_obs, prev_action) -> float:
+    with torch.no_grad():
+        tensors = (
+            torch.as_tensor(np.asarray(x, np.float32))[None]
+            for x in (obs, action, next_obs, prev_action)
+        )
+        return wrapper.model.log_prob(*tensors).item()
+
+
+def test_shaped_reward_is_raw_plus_alpha_log_q_and_log_q_is_the_models(periodic_env_cls):
+    env = TrajectoryEntropyWrapper(periodic_env_cls(), alpha=0.3, seed=0, learning_starts=10**6)
+    obs, _ = env.reset(seed=0)
+    prev = np.zeros(2, np.float32)
+    for _ in range(20):
+        action = env.action_space.sample()
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        assert type(reward) is float and type(terminated) is bool and type(truncated) is bool
+        assert reward == info["terl_raw_reward"] + 0.3 * info["terl_log_q"]
+        assert info["terl_bonus"] == 0.3 * info["terl_log_q"]
+        assert info["terl_bits"] == pytest.approx(-info["terl_log_q"] / math.log(2))
+        assert info["terl_skipped"] is None
+        assert info["terl_log_q"] == pytest.approx(
+            torch_log_q(env, obs, action, next_obs, prev), abs=1e-4
+        )
+        obs, prev = next_obs, action
+
+
+def test_alpha_zero_leaves_rewards_unchanged_on_dmc():
+    bare = make_env("dm_control/walker-walk-v0", record_statistics=False)
+    wrapped = TrajectoryEntropyWrapper(
+        make_env("dm_control/walker-walk-v0", record_statistics=False), alpha=0.0, seed=0
+    )
+    bare.reset(seed=3)
+    wrapped.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        action = rng.uniform(-1, 1, size=6)
+        _, r_bare, *_ = bare.step(action)
+        _, r_wrapped, _, _, info = wrapped.step(action)
+        assert r_wrapped == r_bare == info["terl_raw_reward"]
+        assert math.isfinite(info["terl_log_q"])
+
+
+def heldout_nll(wrapper, transitions) -> float:
+    columns = zip(*transitions, strict=True)
+    obs, action, next_obs, prev = (torch.as_tensor(np.stack(c)) for c in columns)
+    with torch.no_grad():
+        return wrapper.model.loss(obs, action, next_obs, prev).item()
+
+
+def test_online_training_lowers_nll_on_a_periodic_environment(periodic_env_cls, periodic_policy):
+    env = TrajectoryEntropyWrapper(
+        periodic_env_cls(),
+        alpha=1e-3,
+        seed=0,
+        learning_starts=64,
+        train_every=1,
+        batch_size=64,
+        learning_rate=1e-3,
+    )
+    # Held-out transitions of the same predictable policy.
+    heldout, probe = [], periodic_env_cls()
+    obs, _ = probe.reset()
+    prev = np.zeros(2, np.float32)
+    for _ in range(100):
+        action = periodic_policy(obs)
+        next_obs, *_ = probe.step(action)
+        heldout.append((obs, action, next_obs, prev))
+        obs, prev = next_obs, action
+
+    before = heldout_nll(env, heldout)
+    obs, _ = env.reset(seed=0)
+    bonuses = []
+    for _ in range(1500):
+        obs, _, terminated, truncated, info = env.step(periodic_policy(obs))
+        bonuses.append(info["terl_log_q"])
+        if terminated or truncated:
+            obs, _ = env.reset()
+    after = heldout_nll(env, heldout)
+    assert env.trainer.num_updates == 1500 - 64 + 1
+    assert after < before - 3.0, (before, after)
+    assert np.mean(bonuses[-100:]) > np.mean(bonuses[:100]) + 3.0
+
+
+def test_episode_boundaries_reset_the_previous_action_and_split_transitions(periodic_env_cls):
+    env = TrajectoryEntropyWrapper(
+        periodic_env_cls(episode_length=7), alpha=0.1, seed=0, learning_starts=10**6
+    )
+    rng = np.random.default_rng(1)
+    first_step_checked = 0
+    for episode in range(3):
+        obs, _ = env.reset(seed=episode)
+        for t in range(7):
+            action = rng.uniform(-1, 1, 2).astype(np.float32)
+            next_obs, _, _, truncated, info = env.step(action)
+            if t == 0:
+                expected = torch_log_q(env, obs, action, next_obs, np.zeros(2))
+                assert info["terl_log_q"] == pytest.approx(expected, abs=1e-4)
+                first_step_checked += 1
+            obs = next_obs
+        assert truncated and info["terl_episode"]["length"] == 7
+
+    trainer = env.trainer
+    n = len(trainer)
+    assert n == 21
+    # Column 2 of the observation is the episode index: no stored transition crosses episodes.
+    np.testing.assert_array_equal(trainer._obs[:n, 2], trainer._next_obs[:n, 2])
+    starts = np.flatnonzero(np.diff(trainer._obs[:n, 2], prepend=-1))
+    assert list(starts) == [0, 7, 14]
+    np.testing.assert_array_equal(trainer._prev_action[starts], 0.0)
+    np.testing.assert_array_equal(trainer._prev_action[1:7], trainer._action[0:6])
+    assert first_step_checked == 3
+
+
+def test_episode_info_sums_raw_and_shaped_rewards(periodic_env_cls):
+    env = TrajectoryEntropyWrapper(periodic_env_cls(episode_length=5), alpha=0.5, seed=0)
+    env.reset(seed=0)
+    raw = shaped = 0.0
+    for _ in range(5):
+        _, reward, _, _, info = env.step(env.action_space.sample())
+        raw += info["terl_raw_reward"]
+        shaped += reward
+    assert info["terl_episode"]["raw_return"] == pytest.approx(raw)
+    assert info["terl_episode"]["shaped_return"] == pytest.approx(shaped)
+
+
+def test_save_load_round_trip_gives_identical_log_q(tmp_path, periodic_env_cls, periodic_policy):
+    kwargs = dict(alpha=0.1, learning_starts=32, train_every=1, batch_size=32)
+    env = TrajectoryEntropyWrapper(periodic_env_cls(), seed=0, **kwargs)
+    obs, _ = env.reset(seed=0)
+    for _ in range(100):
+        obs, *_ = env.step(periodic_policy(obs))
+    path = env.save(tmp_path / "sub" / "model.pt")
+    assert path.is_file() and not list(path.parent.glob("*.tmp"))
+
+    other = TrajectoryEntropyWrapper(periodic_env_cls(), seed=123, **kwargs)
+    other.load(path)
+    assert other.trainer.num_updates == env.trainer.num_updates
+    for s, t in zip(
+        env.trainer.optimizer.state_dict()["state"].values(),
+        other.trainer.optimizer.state_dict()["state"].values(),
+        strict=True,
+    ):
+        torch.testing.assert_close(s["exp_avg"], t["exp_avg"])
+    env.freeze()
+    other.freeze()
+    env.unwrapped.episode = other.unwrapped.episode = -1  # same inner state for both
+    o1, _ = env.reset(seed=5)
+    other.reset(seed=5)
+    for _ in range(20):
+        action = periodic_policy(o1)
+        o1, _, _, _, i1 = env.step(action)
+        _, _, _, _, i2 = other.step(action)
+        assert i1["terl_log_q"] == i2["terl_log_q"]
+
+
+def test_load_rejects_missing_foreign_and_mismatched_files(tmp_path, periodic_env_cls):
+    env = TrajectoryEntropyWrapper(periodic_env_cls(), alpha=0.1, seed=0)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        env.load(tmp_path / "missing.pt")
+    torch.save({"weights": torch.zeros(3)}, tmp_path / "foreign.pt")
+    with pytest.raises(ValueError, match="not a terl-wrappers entropy-model checkpoint"):
+        env.load(tmp_path / "foreign.pt")
+    other = TrajectoryEntropyWrapper(periodic_env_cls(action_dim=3), alpha=0.1, seed=0)
+    other.save(tmp_path / "three_dim.pt")
+    with pytest.raises(ValueError, match=r"other spaces.*action_dim: saved 3 vs here 2"):
+        env.load(tmp_path / "three_dim.pt")
+
+
+def test_rejects_bad_arguments_and_spaces(periodic_env_cls):
+    with pytest.raises(TypeError, match="Box action space"):
+        TrajectoryEntropyWrapper(gym.make("CartPole-v1"))
+    for bad in (-1e-3, math.nan, math.inf):
+        with pytest.raises(ValueError, match="alpha must be finite and >= 0"):
+            TrajectoryEntropyWrapper(periodic_env_cls(), alpha=bad)
+    with pytest.raises(TypeError, match="alpha must be a real number"):
+        TrajectoryEntropyWrapper(periodic_env_cls(), alpha="0.1")
+    with pytest.raises(ValueError, match="batch_size"):
+        TrajectoryEntropyWrapper(periodic_env_cls(), batch_size=0)
+    env = periodic_env_cls()
+    env.observation_space = spaces.Sequence(spaces.Box(-1, 1, (2,)))
+    with pytest.raises(TypeError, match="cannot be flattened"):
+        TrajectoryEntropyWrapper(env)
+    wrapper = TrajectoryEntropyWrapper(periodic_env_cls())
+    with pytest.raises(ValueError, match="alpha"):
+        wrapper.alpha = -1.0
+    with pytest.raises(gym.error.ResetNeeded):
+        wrapper.step(np.zeros(2, np.float32))
+
+
+def test_non_finite_observations_and_rewards_never_reach_the_weights(periodic_env_cls):
+    inner = periodic_env_cls(nan_at=tuple(range(10, 200, 17)), nan_reward_at=(40, 41))
+    env = TrajectoryEntropyWrapper(
+        inner, alpha=0.1, seed=0, learning_starts=16, train_every=1, batch_size=16
+    )
+    env.reset(seed=0)
+    reasons = set()
+    for _ in range(200):
+        _, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        if info["terl_skipped"] is not None:
+            reasons.add(info["terl_skipped"])
+            assert info["terl_bonus"] == 0.0 and math.isnan(info["terl_log_q"])
+        else:
+            assert math.isfinite(reward)
+        if terminated or truncated:
+            env.reset()
+    assert reasons == {
+        "non-finite observation before the step",
+        "non-finite observation after the step",
+        "non-finite reward",
+    }
+    n = len(env.trainer)
+    assert np.isfinite(env.trainer._obs[:n]).all() and np.isfinite(env.trainer._next_obs[:n]).all()
+    assert env.trainer.num_updates > 100
+    assert all(torch.isfinite(p).all() for p in env.model.parameters())
+
+
+def test_asymmetric_action_bounds_are_normalized_from_the_space():
+    env = make_env("dm_control/quadruped-walk-v0")
+    normalize = ActionNormalizer(env.action_space)
+    np.testing.assert_allclose(normalize(env.action_space.low), -1.0)
+    np.testing.assert_allclose(normalize(env.action_space.high), 1.0)
+    middle = (env.action_space.low + env.action_space.high) / 2
+    np.testing.assert_allclose(normalize(middle), 0.0, atol=1e-6)
+    np.testing.assert_allclose(normalize(env.action_space.high * 10), 1.0)
+
+
+def test_dict_observations_are_flattened_for_the_encoder():
+    import shimmy
+
+    gym.register_envs(shimmy)
+    env = TrajectoryEntropyWrapper(gym.make("dm_control/cheetah-run-v0"), alpha=1e-3, seed=0)
+    assert isinstance(env.observation_space, spaces.Dict)
+    assert env.model.config.obs_dim == 17
+    env.reset(seed=0)
+    _, reward, _, _, info = env.step(env.action_space.sample())
+    assert math.isfinite(reward) and math.isfinite(info["terl_log_q"])
+    keyed = TrajectoryEntropyWrapper(
+        gym.make("dm_control/cheetah-run-v0"), observation_keys=("velocity",), seed=0
+    )
+    assert keyed.model.config.obs_dim == 9
+
+
+@pytest.mark.parametrize("env_id", ["Pendulum-v1", "dm_control/cheetah-run-v0"])
+def test_frozen_seeded_wrapper_passes_gymnasium_env_checker(env_id):
+    env = make_env(env_id, terl_alpha=0.01, terl_kwargs={"seed": 0})
+    env.freeze()
+    with pytest.warns(UserWarning):  # the checker warns that a wrapper is applied; that is all
+        check_env(env, skip_render_check=True)
+
+
+def test_unfrozen_wrapper_changes_its_weights_but_frozen_does_not(periodic_env_cls):
+    env = TrajectoryEntropyWrapper(
+        periodic_env_cls(), seed=0, learning_starts=8, train_every=1, batch_size=8
+    )
+    env.reset(seed=0)
+    env.freeze()
+    for _ in range(30):
+        env.step(env.action_space.sample())
+    assert env.frozen and len(env.trainer) == 0 and env.trainer.num_updates == 0
+    env.unfreeze()
+    for _ in range(30):
+        env.step(env.action_space.sample())
+    assert env.trainer.num_updates == 30 - 8 + 1
