@@ -84,7 +84,7 @@ def mlp(in_dim: int, hidden_dim: int, out_dim: int, num_layers: int) -> nn.Seque
         nn.init.zeros_(linear.bias)
         layers.append(linear)
         if i < num_layers - 1:
-            layers.append(nn.ReLU())
+            layers.append(nn.ReLU(inplace=True))
     return nn.Sequential(*layers)
 
 
@@ -246,3 +246,42 @@ def _forward(layers: Sequence[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> 
         if i < last:
             np.maximum(x, 0.0, out=x)
     return x
+
+
+@torch.no_grad()
+def trajectory_log_q(
+    model: TrajectoryEntropyModel,
+    states: np.ndarray,
+    actions: np.ndarray,
+    lengths: Sequence[int],
+) -> np.ndarray:
+    """``log q`` of every scorable step of recorded episodes, in nats.
+
+    Args:
+        model: The entropy model.
+        states: Flat states of all episodes, concatenated, shape ``(N, obs_dim)``.
+        actions: The normalized actions taken in them, shape ``(N, action_dim)``.
+        lengths: Steps per episode (summing to ``N``).
+
+    Returns:
+        ``log q(a_t | z_t, z_{t+1}, a_{t-1})`` for each step that has a recorded next state
+        (all but the last of each episode), episodes concatenated; ``a_{-1}`` is zero.
+    """
+    device = next(model.parameters()).device
+    obs, action, next_obs, prev = [], [], [], []
+    start = 0
+    for length in lengths:
+        s = states[start : start + length]
+        a = actions[start : start + length]
+        obs.append(s[:-1])
+        next_obs.append(s[1:])
+        action.append(a[:-1])
+        prev.append(np.concatenate([np.zeros_like(a[:1]), a[:-2]]))
+        start += length
+    if start != len(states):
+        raise ValueError(f"episode lengths sum to {start}, but {len(states)} states were given")
+    tensors = [
+        torch.as_tensor(np.concatenate(x), dtype=torch.float32, device=device)
+        for x in (obs, action, next_obs, prev)
+    ]
+    return model.log_prob(*tensors).cpu().numpy()

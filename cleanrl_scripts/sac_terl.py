@@ -1,0 +1,342 @@
+"""Trajectory Entropy Reinforcement Learning (TERL) on SAC, in one file (CleanRL style).
+
+TERL (You, Wang, Liu) regularizes the entropy of whole action trajectories given the state
+trajectory. An encoder z = e(s) and an action predictor q(a_t | z_t, z_{t+1}, a_{t-1}) bound that
+entropy from above; the reward becomes
+
+    r*_t = r_t + alpha * log q(a_t | z_t, z_{t+1}, a_{t-1}),
+
+recomputed with the current model for every sampled batch. The critic Q(s, a) sees the raw state
+and learns from r*; the policy pi(a | z) acts on z, and actor, encoder and predictor are trained
+together by one objective (the paper's actor loss):
+
+    max E[ alpha log q(a_t|z_t,z_{t+1},a_{t-1}) - beta log pi(a~_t|z_t)
+           + gamma (Q(s_{t+1}, a~_{t+1}) - beta log pi(a~_{t+1}|z_{t+1})) ],   a~ ~ pi (reparam.)
+
+Read literally, the paper scores the *replayed* a_t under log pi(.|z_t); that term is unbounded
+below, so by default a fresh sample a~_t is used (as LZ-SAC, which the paper follows, does).
+`--actor-objective literal` keeps the literal reading. With `--autotune-alpha`, alpha becomes a
+dual variable that holds a target number of bits per step, beyond the paper's grid search.
+
+    python cleanrl_scripts/sac_terl.py                      # a short demo on walker-walk
+    python cleanrl_scripts/sac_terl.py --env-id dm_control/cheetah-run-v0 --total-timesteps 1000000
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+import tyro
+
+from terl_wrappers import EntropyModelConfig, TrajectoryEntropyModel, make_env, paper_alpha
+from terl_wrappers.entropy_model import LOG_2, trajectory_log_q
+from terl_wrappers.rl import (
+    ActionScaler,
+    Batch,
+    Policy,
+    ReplayBuffer,
+    RunFolder,
+    RunLogger,
+    SACArgs,
+    SquashedGaussianActor,
+    TwinQ,
+    episode_seed,
+    evaluate,
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    save_policy,
+    set_rng_state,
+    setup_torch,
+    soft_update,
+    write_summary,
+)
+
+SCRIPT = "sac_terl"
+
+
+@dataclass
+class Args(SACArgs):
+    """TERL on the SAC core (see SACArgs for the SAC fields)."""
+
+    alpha: float | None = None
+    """weight of log q in the reward; None takes the paper's (1e-4 walker-walk, 1e-5 others)"""
+    terl_lr: float = 1e-4
+    """learning rate of the encoder and the action predictor"""
+    latent_dim: int = 30
+    """size of z = e(s)"""
+    predictor_log_std_min: float = -5.0
+    """lower bound of the predictor's log std (bounds log q from above)"""
+    predictor_log_std_max: float = 2.0
+    """upper bound of the predictor's log std"""
+    actor_objective: Literal["resampled", "literal"] = "resampled"
+    """the actor loss's entropy term on a fresh sample (resampled) or the replayed a_t (literal)"""
+    autotune_alpha: bool = False
+    """learn alpha as a dual variable that holds --target-bits per step"""
+    target_bits: float = 0.0
+    """with --autotune-alpha: the bits per step (-log2 q) to hold"""
+    alpha_lr: float = 3e-4
+    """with --autotune-alpha: learning rate of log alpha"""
+
+
+def main(args: Args) -> dict[str, float]:
+    args.validate()
+    alpha_init = paper_alpha(args.env_id) if args.alpha is None else args.alpha
+    if not (math.isfinite(alpha_init) and alpha_init >= 0):
+        raise ValueError(f"--alpha must be finite and >= 0, got {alpha_init}")
+    if args.autotune_alpha and alpha_init <= 0:
+        raise ValueError("--autotune-alpha needs a positive starting --alpha")
+    device = setup_torch(args)
+    folder = RunFolder(args, SCRIPT)
+    np_rng = np.random.default_rng(args.seed)
+
+    env_kwargs = {"max_episode_steps": args.max_episode_steps} if args.max_episode_steps else {}
+    env = make_env(args.env_id, **env_kwargs)
+    eval_env = make_env(args.env_id, **env_kwargs)
+    scaler = ActionScaler(env.action_space)
+    obs_dim, action_dim = env.observation_space.shape[0], scaler.dim
+
+    # ---- networks: encoder + predictor (the entropy model), actor on z, twin critics on s.
+    model = TrajectoryEntropyModel(
+        EntropyModelConfig(
+            obs_dim=obs_dim,
+            action_dim=action_dim,
+            latent_dim=args.latent_dim,
+            hidden_dim=args.hidden_dim,
+            log_std_min=args.predictor_log_std_min,
+            log_std_max=args.predictor_log_std_max,
+        )
+    ).to(device)
+    actor = SquashedGaussianActor(
+        args.latent_dim,
+        action_dim,
+        args.hidden_dim,
+        args.actor_log_std_min,
+        args.actor_log_std_max,
+    ).to(device)
+    critic = TwinQ(obs_dim, action_dim, args.hidden_dim).to(device)
+    critic_target = TwinQ(obs_dim, action_dim, args.hidden_dim).to(device)
+    critic_target.load_state_dict(critic.state_dict())
+    critic_target.requires_grad_(False)
+    policy = Policy(actor, encoder=model.encoder)
+
+    log_temperature = torch.tensor(math.log(args.init_temperature), device=device)
+    log_temperature.requires_grad_(args.autotune_temperature)
+    target_entropy = -float(action_dim)
+    # log(0) = -inf keeps alpha = 0 exact (TERL with alpha = 0 is SAC on z).
+    log_alpha = torch.tensor(math.log(alpha_init) if alpha_init > 0 else -math.inf, device=device)
+    log_alpha.requires_grad_(args.autotune_alpha)
+    log_alpha_bounds = (math.log(1e-8), 0.0)
+    fused = device.type in ("cpu", "cuda")
+    # One objective trains actor, encoder and predictor: one optimizer, two learning rates.
+    actor_optimizer = torch.optim.Adam(
+        [
+            {"params": actor.parameters(), "lr": args.policy_lr},
+            {"params": model.parameters(), "lr": args.terl_lr},
+        ],
+        fused=fused,
+    )
+    critic_optimizer = torch.optim.Adam(critic.parameters(), lr=args.q_lr, fused=fused)
+    temperature_optimizer = torch.optim.Adam([log_temperature], lr=args.temperature_lr)
+    alpha_optimizer = torch.optim.Adam([log_alpha], lr=args.alpha_lr)
+    rb = ReplayBuffer(obs_dim, action_dim, args.buffer_size, device, seed=args.seed)
+
+    # ---- resume: restore every piece of state; the run continues at an episode boundary.
+    start_step, episode = 0, 0
+    if args.resume:
+        ckpt = load_checkpoint(folder.checkpoint)
+        model.load_state_dict(ckpt["model"])
+        actor.load_state_dict(ckpt["actor"])
+        critic.load_state_dict(ckpt["critic"])
+        critic_target.load_state_dict(ckpt["critic_target"])
+        with torch.no_grad():
+            log_temperature.copy_(ckpt["log_temperature"])
+            log_alpha.copy_(ckpt["log_alpha"])
+        actor_optimizer.load_state_dict(ckpt["actor_optimizer"])
+        critic_optimizer.load_state_dict(ckpt["critic_optimizer"])
+        temperature_optimizer.load_state_dict(ckpt["temperature_optimizer"])
+        alpha_optimizer.load_state_dict(ckpt["alpha_optimizer"])
+        rb.load_state_dict(ckpt["replay"])
+        set_rng_state(ckpt["rng"], np_rng)
+        start_step, episode = ckpt["step"], ckpt["episode"]
+    log = RunLogger(folder, args, start_step, resumed=args.resume)
+
+    def update(data: Batch, actor_step: bool) -> dict[str, torch.Tensor]:
+        temperature, alpha = log_temperature.detach().exp(), log_alpha.detach().exp()
+        # Encoder, predictor and policy at s_t and s_{t+1}; with gradients on actor steps, whose
+        # objective reuses them (the critic's target only reads them, detached).
+        with torch.set_grad_enabled(actor_step):
+            z, next_z = model.encode(torch.cat([data.obs, data.next_obs])).chunk(2)
+            log_q = model.log_prob_latent(z, data.action, next_z, data.prev_action)
+            next_action, next_log_pi = actor.sample(next_z)
+
+        # ---- critic: SAC's TD loss with r* = r + alpha log q(a_t | z_t, z_{t+1}, a_{t-1}).
+        with torch.no_grad():
+            bonus = alpha * log_q.detach()
+            reward_star = data.reward + bonus
+            next_q = critic_target(data.next_obs, next_action.detach()).min(0).values
+            target_q = reward_star + args.gamma * (1.0 - data.terminated) * (
+                next_q - temperature * next_log_pi.detach()
+            )
+        q = critic(data.obs, data.action)
+        critic_loss = (q - target_q).pow(2).mean(1).sum()
+        critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        critic_optimizer.step()
+        stats = {
+            "losses/critic_loss": critic_loss.detach(),
+            "losses/q_mean": q.detach().mean(),
+            "terl/log_q": log_q.detach().mean(),
+            "terl/bits_per_step": -log_q.detach().mean() / LOG_2,
+            "terl/bonus_share": bonus.abs().mean() / (reward_star.abs().mean() + 1e-12),
+        }
+        if not actor_step:
+            return stats
+
+        # ---- actor, encoder and predictor: the paper's joint objective, maximized.
+        if args.actor_objective == "literal":
+            log_pi = actor.log_prob(z, data.action)  # the replayed a_t, as the paper writes it
+        else:
+            log_pi = actor.sample(z)[1]  # a fresh a~_t ~ pi(.|z_t)
+        critic.requires_grad_(False)  # Q passes gradients to the action, not to itself
+        next_q_online = critic(data.next_obs, next_action).min(0).values
+        critic.requires_grad_(True)
+        objective = (
+            alpha * log_q
+            - temperature * log_pi
+            + args.gamma * (next_q_online - temperature * next_log_pi)
+        )
+        actor_loss = -objective.mean()
+        actor_optimizer.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        actor_optimizer.step()
+        stats["losses/actor_loss"] = actor_loss.detach()
+        stats["losses/entropy"] = -next_log_pi.detach().mean()
+        if args.autotune_temperature:
+            # Fresh samples at s_{t+1} under both objectives (the literal log_pi is not a sample).
+            temperature_loss = -(log_temperature * (next_log_pi.detach() + target_entropy)).mean()
+            temperature_optimizer.zero_grad(set_to_none=True)
+            temperature_loss.backward()
+            temperature_optimizer.step()
+        if args.autotune_alpha:
+            # Dual ascent: alpha grows while the bits per step exceed the target.
+            bits = -log_q.detach().mean() / LOG_2
+            alpha_loss = -log_alpha * (bits - args.target_bits)
+            alpha_optimizer.zero_grad(set_to_none=True)
+            alpha_loss.backward()
+            alpha_optimizer.step()
+            with torch.no_grad():
+                log_alpha.clamp_(*log_alpha_bounds)
+        stats["losses/temperature"] = log_temperature.detach().exp()
+        stats["terl/alpha"] = log_alpha.detach().exp()
+        return stats
+
+    def checkpoint(step: int) -> None:
+        save_checkpoint(
+            folder.checkpoint,
+            {
+                "step": step,
+                "episode": episode,
+                "args": dataclasses.asdict(args),
+                "model": model.state_dict(),
+                "actor": actor.state_dict(),
+                "critic": critic.state_dict(),
+                "critic_target": critic_target.state_dict(),
+                "log_temperature": log_temperature.detach(),
+                "log_alpha": log_alpha.detach(),
+                "actor_optimizer": actor_optimizer.state_dict(),
+                "critic_optimizer": critic_optimizer.state_dict(),
+                "temperature_optimizer": temperature_optimizer.state_dict(),
+                "alpha_optimizer": alpha_optimizer.state_dict(),
+                "replay": rb.state_dict(),
+                "rng": rng_state(np_rng),
+            },
+        )
+
+    # ---- the loop: act on z, store (with a_{t-1}), update once per step after learning_starts.
+    obs, _ = env.reset(seed=episode_seed(args.seed, episode))
+    prev_action = np.zeros(action_dim, np.float32)
+    episode_return, episode_length = 0.0, 0
+    next_checkpoint = (start_step // args.checkpoint_every + 1) * args.checkpoint_every
+    stats: dict[str, torch.Tensor] = {}
+    for global_step in range(start_step, args.total_timesteps):
+        step = global_step + 1
+        if global_step < args.learning_starts:
+            action = np_rng.uniform(-1.0, 1.0, action_dim).astype(np.float32)
+        else:
+            action = policy.act(obs, deterministic=False)
+        next_obs, reward, terminated, truncated, _ = env.step(scaler.to_env(action))
+        rb.add(obs, action, reward, next_obs, terminated, prev_action)
+        obs, prev_action = next_obs, action
+        episode_return += float(reward)
+        episode_length += 1
+
+        if global_step >= args.learning_starts:
+            actor_step = global_step % args.policy_frequency == 0
+            stats.update(update(rb.sample(args.batch_size), actor_step))
+            if global_step % args.target_network_frequency == 0:
+                soft_update(critic_target, critic, args.tau)
+
+        if step % args.log_every == 0:
+            log.scalars(step, stats)
+            log.sps(step)
+        if step % args.eval_every == 0 or step == args.total_timesteps:
+            result = evaluate(policy, eval_env, scaler, args.eval_episodes, seed=10**6)
+            normalized = np.stack([scaler.to_normalized(a) for a in result.actions])
+            eval_log_q = trajectory_log_q(model, result.states, normalized, result.lengths)
+            eval_bits = float(-eval_log_q.mean() / LOG_2)
+            log.evaluation(step, result.returns)
+            log.scalars(step, {"eval/bits_per_step": eval_bits})
+        log.progress.update(1)
+
+        if terminated or truncated:
+            log.episode(step, episode_return, episode_length)
+            episode += 1
+            obs, _ = env.reset(seed=episode_seed(args.seed, episode))
+            prev_action = np.zeros(action_dim, np.float32)
+            episode_return, episode_length = 0.0, 0
+            if step >= next_checkpoint and step < args.total_timesteps:
+                checkpoint(step)
+                next_checkpoint = (step // args.checkpoint_every + 1) * args.checkpoint_every
+
+    # ---- outputs: the policy (with the whole entropy model), trajectories and a summary.
+    save_policy(
+        folder.model,
+        policy,
+        algorithm=SCRIPT,
+        env_id=args.env_id,
+        encoder={"kind": "terl", "config": model.config.to_dict()},
+        extra={"entropy_model": model.state_dict(), "alpha": log_alpha.exp().item()},
+    )
+    result.save(folder.trajectories)
+    summary = {
+        "algorithm": SCRIPT,
+        "env_id": args.env_id,
+        "seed": args.seed,
+        "steps": args.total_timesteps,
+        "alpha": log_alpha.exp().item(),
+        "eval_return_mean": result.mean_return,
+        "eval_return_std": float(result.returns.std()),
+        "eval_bits_per_step": eval_bits,
+    }
+    write_summary(folder.summary, summary)
+    log.close()
+    print(
+        f"{SCRIPT} on {args.env_id}: final evaluation return {result.mean_return:.1f} "
+        f"+- {result.returns.std():.1f} over {args.eval_episodes} episodes; "
+        f"the policy's actions cost {eval_bits:.2f} bits per step under the learned predictor "
+        f"(alpha = {log_alpha.exp().item():.2g})\n"
+        f"  logs:         tensorboard --logdir {folder.path}\n"
+        f"  policy:       {folder.model}\n"
+        f"  trajectories: {folder.trajectories}"
+    )
+    return summary
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))

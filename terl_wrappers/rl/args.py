@@ -1,0 +1,99 @@
+"""Command-line arguments every SAC-based script shares (parsed by tyro)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass
+class SACArgs:
+    """SAC as the TERL paper configures it (its hyperparameter table); the run's plumbing."""
+
+    env_id: str = "dm_control/walker-walk-v0"
+    """the task: dm_control/<domain>-<task>-v0, terl/H1Walk-v0, or any Box-action Gymnasium id"""
+    seed: int = 1
+    """seed of the run (networks, replay sampling, exploration and every episode's reset)"""
+    total_timesteps: int = 20_000
+    """environment steps to train for (the paper: 1_000_000; the default is a quick demo)"""
+    max_episode_steps: int | None = None
+    """override the task's episode length (e.g. for quick tests); None keeps the task's own"""
+
+    buffer_size: int = 1_000_000
+    """replay buffer capacity"""
+    batch_size: int = 256
+    """transitions per gradient update"""
+    gamma: float = 0.99
+    """discount factor"""
+    tau: float = 0.01
+    """target-critic EMA rate"""
+    learning_starts: int = 5_000
+    """uniformly random actions before this step; updates start here (one per env step)"""
+    policy_lr: float = 1e-4
+    """actor learning rate (Adam)"""
+    q_lr: float = 1e-4
+    """critic learning rate (Adam)"""
+    temperature_lr: float = 1e-4
+    """learning rate of the SAC temperature (the paper's beta)"""
+    init_temperature: float = 0.1
+    """initial SAC temperature"""
+    autotune_temperature: bool = True
+    """learn the temperature to hold the target entropy -|A|; else keep init_temperature"""
+    policy_frequency: int = 2
+    """update the actor (and temperature) every this many steps"""
+    target_network_frequency: int = 2
+    """update the target critics every this many steps"""
+    hidden_dim: int = 256
+    """width of the actor's and critics' two hidden layers"""
+    actor_log_std_min: float = -10.0
+    """lower bound of the actor's log standard deviation"""
+    actor_log_std_max: float = 2.0
+    """upper bound of the actor's log standard deviation"""
+
+    eval_every: int = 10_000
+    """evaluate the deterministic policy every this many steps (the paper: 20_000)"""
+    eval_episodes: int = 10
+    """episodes per evaluation"""
+    checkpoint_every: int = 10_000
+    """write a resumable checkpoint at the first episode end after every this many steps"""
+    resume: bool = False
+    """continue the run in output_dir/run_name from its checkpoint"""
+    output_dir: str = "runs"
+    """folder that holds one subfolder per run"""
+    run_name: str | None = None
+    """name of the run's folder; default: <task>__<script>__seed<seed>"""
+    device: str = "cpu"
+    """torch device: cpu, cuda, cuda:1, ... (auto picks cuda when available)"""
+    torch_threads: int = 0
+    """torch CPU threads; 0 keeps torch's default"""
+    log_every: int = 1_000
+    """write losses and SPS to TensorBoard every this many steps"""
+    progress: bool = True
+    """show a progress bar"""
+
+    def validate(self) -> None:
+        """Raise ValueError for settings that cannot work."""
+        positive = (
+            "total_timesteps",
+            "buffer_size",
+            "batch_size",
+            "policy_frequency",
+            "target_network_frequency",
+            "eval_every",
+            "eval_episodes",
+            "checkpoint_every",
+            "log_every",
+            "hidden_dim",
+        )
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be positive")
+        if self.learning_starts < self.batch_size:
+            raise ValueError("--learning-starts must be at least --batch-size")
+        if not 0 < self.tau <= 1:
+            raise ValueError("--tau must be in (0, 1]")
+        if self.max_episode_steps is not None and self.max_episode_steps < 1:
+            raise ValueError("--max-episode-steps must be positive")
+
+    def default_run_name(self, script: str) -> str:
+        task = self.env_id.split("/")[-1].removesuffix("-v0")
+        return f"{task}__{script}__seed{self.seed}"

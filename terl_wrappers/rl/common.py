@@ -1,0 +1,266 @@
+"""Plumbing the CleanRL-style scripts share: action scaling, policies, evaluation, checkpoints.
+
+The algorithms themselves (losses, update order, the training loop) stay in each script.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+from torch import nn
+
+from terl_wrappers.entropy_model import EntropyModelConfig, mlp
+from terl_wrappers.io import atomic_torch_save, load_torch_file
+from terl_wrappers.rl.networks import SquashedGaussianActor
+
+POLICY_FORMAT = "terl-wrappers/policy"
+CHECKPOINT_FORMAT = "terl-wrappers/run-checkpoint"
+
+
+class ActionScaler:
+    """Maps the actor's ``[-1, 1]`` actions onto a Box with finite (possibly asymmetric) bounds.
+
+    Raises:
+        TypeError: If the space is not a Box.
+        ValueError: If a bound is infinite.
+    """
+
+    def __init__(self, space: gym.Space[Any]) -> None:
+        if not isinstance(space, spaces.Box):
+            raise TypeError(f"SAC needs a continuous Box action space, got {space}")
+        low, high = space.low.astype(np.float64), space.high.astype(np.float64)
+        if not (np.isfinite(low).all() and np.isfinite(high).all()):
+            raise ValueError(f"SAC squashes actions with tanh and needs finite bounds, got {space}")
+        self.dim = int(np.prod(space.shape))
+        self.shape = space.shape
+        self.dtype = space.dtype
+        self._center = (high + low) / 2
+        self._half_range = (high - low) / 2
+
+    def to_env(self, normalized: np.ndarray) -> np.ndarray:
+        """Normalized action -> the env's action (its shape and dtype)."""
+        action = self._center + self._half_range * np.asarray(normalized, np.float64)
+        return action.reshape(self.shape).astype(self.dtype)
+
+    def to_normalized(self, action: np.ndarray) -> np.ndarray:
+        """The env's action -> ``[-1, 1]`` float32, clipped."""
+        scaled = (np.asarray(action, np.float64).reshape(-1) - self._center) / self._half_range
+        return np.clip(scaled, -1.0, 1.0).astype(np.float32)
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """The reset seed of training episode ``episode`` of a run seeded ``seed``.
+
+    Every episode is reset with its own seed, so a run resumed at an episode boundary replays
+    exactly what the uninterrupted run would have seen.
+    """
+    return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
+
+
+class Policy(nn.Module):
+    """What a trained run acts with: an optional encoder, then the squashed Gaussian actor.
+
+    Args:
+        actor: The actor head.
+        encoder: Maps the flat state to the actor's input (TERL: ``z = e(s)``); ``None`` for SAC.
+    """
+
+    def __init__(self, actor: SquashedGaussianActor, encoder: nn.Module | None = None) -> None:
+        super().__init__()
+        self.actor = actor
+        self.encoder = encoder if encoder is not None else nn.Identity()
+
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
+        """The actor's input for a batch of flat states."""
+        return self.encoder(obs)
+
+    @torch.inference_mode()
+    def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        """A normalized action for one flat observation (mean action if ``deterministic``)."""
+        device = next(self.actor.parameters()).device
+        x = self.features(torch.as_tensor(obs, dtype=torch.float32, device=device)[None])
+        action = self.actor.deterministic(x) if deterministic else self.actor.sample(x)[0]
+        return action[0].cpu().numpy()
+
+
+def save_policy(
+    path: str | os.PathLike[str],
+    policy: Policy,
+    *,
+    algorithm: str,
+    env_id: str,
+    encoder: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """Write ``model.pt``: what :func:`load_policy` needs to rebuild and run the policy.
+
+    Args:
+        path: File to write (atomically).
+        policy: The policy.
+        algorithm: Name of the script that trained it (``"sac"``, ``"sac_terl"``, ...).
+        env_id: The task it was trained on.
+        encoder: ``None`` for a policy on the raw state, else ``{"kind": ..., "config": ...}``
+            telling :func:`load_policy` how to rebuild ``policy.encoder``.
+        extra: More state to keep (e.g. the whole entropy model), plain values and tensors.
+    """
+    return atomic_torch_save(
+        {
+            "format": POLICY_FORMAT,
+            "version": 1,
+            "algorithm": algorithm,
+            "env_id": env_id,
+            "actor_config": policy.actor.config,
+            "actor": policy.actor.state_dict(),
+            "encoder": encoder,
+            "encoder_state": None if encoder is None else policy.encoder.state_dict(),
+            "extra": extra or {},
+        },
+        path,
+    )
+
+
+def build_encoder(spec: dict[str, Any]) -> nn.Module:
+    """The encoder module described by a policy file's ``encoder`` entry."""
+    if spec["kind"] == "terl":
+        c = EntropyModelConfig(**spec["config"])
+        return mlp(c.obs_dim, c.hidden_dim, c.latent_dim, c.num_layers)
+    raise ValueError(f"unknown encoder kind {spec['kind']!r} in policy file")
+
+
+def load_policy(path: str | os.PathLike[str]) -> tuple[Policy, dict[str, Any]]:
+    """Rebuild a policy saved by any of the project's scripts.
+
+    Returns:
+        The policy (in eval mode, on the CPU) and the file's metadata (algorithm, env_id, extra).
+
+    Raises:
+        FileNotFoundError: If the file does not exist.
+        ValueError: If it is not a policy file of this project.
+    """
+    state = load_torch_file(path, what="policy file")
+    if not isinstance(state, dict) or state.get("format") != POLICY_FORMAT:
+        raise ValueError(f"{path} is not a terl-wrappers policy file (model.pt)")
+    actor = SquashedGaussianActor(**state["actor_config"])
+    actor.load_state_dict(state["actor"])
+    encoder = None
+    if state["encoder"] is not None:
+        encoder = build_encoder(state["encoder"])
+        encoder.load_state_dict(state["encoder_state"])
+    policy = Policy(actor, encoder).eval()
+    meta = {k: state[k] for k in ("algorithm", "env_id", "extra")}
+    return policy, meta
+
+
+@dataclass
+class EvalResult:
+    """Evaluation episodes: returns and the trajectories the analysis tools read."""
+
+    returns: np.ndarray
+    lengths: np.ndarray
+    states: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+
+    @property
+    def mean_return(self) -> float:
+        return float(self.returns.mean())
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write an ``.npz``: ``states`` (N, obs_dim), ``actions`` (N, action_dim, the env's
+        scale), ``rewards`` (N,), all episodes concatenated, and ``lengths``, ``returns``."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp.npz")
+        np.savez_compressed(
+            tmp,
+            states=self.states,
+            actions=self.actions,
+            rewards=self.rewards,
+            lengths=self.lengths,
+            returns=self.returns,
+        )
+        os.replace(tmp, path)
+        return path
+
+
+def evaluate(
+    policy: Policy,
+    env: gym.Env[Any, Any],
+    scaler: ActionScaler,
+    episodes: int,
+    seed: int,
+    deterministic: bool = True,
+) -> EvalResult:
+    """Run ``episodes`` episodes (reset seeds ``seed, seed+1, ...``) and record them.
+
+    ``states`` are the observations the actions were chosen on; the next state of the last step
+    of an episode is not included.
+    """
+    returns, lengths, states, actions, rewards = [], [], [], [], []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        done, total, length = False, 0.0, 0
+        while not done:
+            action = scaler.to_env(policy.act(obs, deterministic=deterministic))
+            next_obs, reward, terminated, truncated, _ = env.step(action)
+            states.append(np.asarray(obs, np.float32))
+            actions.append(np.asarray(action, np.float32).reshape(-1))
+            rewards.append(float(reward))
+            total += float(reward)
+            length += 1
+            obs, done = next_obs, terminated or truncated
+        returns.append(total)
+        lengths.append(length)
+    return EvalResult(
+        returns=np.asarray(returns),
+        lengths=np.asarray(lengths),
+        states=np.stack(states),
+        actions=np.stack(actions),
+        rewards=np.asarray(rewards, np.float32),
+    )
+
+
+def rng_state(np_rng: np.random.Generator) -> dict[str, Any]:
+    """The RNG states a resumed run needs: torch's global CPU (and CUDA) RNG and ``np_rng``."""
+    state: dict[str, Any] = {"torch": torch.get_rng_state(), "numpy": np_rng.bit_generator.state}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_state(state: dict[str, Any], np_rng: np.random.Generator) -> None:
+    """Restore what :func:`rng_state` returned."""
+    torch.set_rng_state(state["torch"])
+    np_rng.bit_generator.state = state["numpy"]
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def save_checkpoint(path: str | os.PathLike[str], state: dict[str, Any]) -> Path:
+    """Write a run checkpoint atomically (``state`` holds networks, optimizers, replay, RNG)."""
+    return atomic_torch_save({"format": CHECKPOINT_FORMAT, **state}, path)
+
+
+def load_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read a run checkpoint written by :func:`save_checkpoint`."""
+    state = load_torch_file(path, what="run checkpoint")
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a terl-wrappers run checkpoint")
+    return state
+
+
+def write_summary(path: str | os.PathLike[str], summary: dict[str, Any]) -> Path:
+    """Write the run's final numbers as JSON (atomically)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+    return path

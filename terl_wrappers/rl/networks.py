@@ -1,0 +1,133 @@
+"""The SAC core's networks: a tanh-squashed Gaussian actor and fused twin critics."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import torch
+from torch import nn
+
+from terl_wrappers.entropy_model import mlp, squash_log_std
+
+
+class SquashedGaussianActor(nn.Module):
+    """``pi(a | x) = tanh(N(mu(x), sigma(x)))`` over actions normalized to ``[-1, 1]``.
+
+    ``x`` is the raw state for SAC and the latent ``z = e(s)`` for TERL. The log standard
+    deviation is squashed by tanh into ``[log_std_min, log_std_max]`` (pytorch_sac's choice).
+
+    Args:
+        input_dim: Size of the actor's input.
+        action_dim: Size of the action.
+        hidden_dim: Width of the two hidden layers.
+        log_std_min: Lower bound of the log standard deviation (the paper: -10).
+        log_std_max: Upper bound of the log standard deviation (the paper: 2).
+    """
+
+    def __init__(
+        self,
+        input_dim: int,
+        action_dim: int,
+        hidden_dim: int = 256,
+        log_std_min: float = -10.0,
+        log_std_max: float = 2.0,
+    ) -> None:
+        super().__init__()
+        self.config = {
+            "input_dim": input_dim,
+            "action_dim": action_dim,
+            "hidden_dim": hidden_dim,
+            "log_std_min": log_std_min,
+            "log_std_max": log_std_max,
+        }
+        self.net = mlp(input_dim, hidden_dim, 2 * action_dim, num_layers=3)
+        self.log_std_min, self.log_std_max = log_std_min, log_std_max
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and bounded log standard deviation of the pre-tanh Gaussian."""
+        mean, raw_log_std = self.net(x).chunk(2, dim=-1)
+        return mean, squash_log_std(raw_log_std, self.log_std_min, self.log_std_max)
+
+    def sample(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A reparameterized action and its log-probability (summed over dimensions)."""
+        mean, log_std = self(x)
+        noise = torch.randn_like(mean)
+        pre_tanh = mean + noise * log_std.exp()
+        action = torch.tanh(pre_tanh)
+        return action, squashed_log_prob(noise, log_std, pre_tanh)
+
+    def log_prob(self, x: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Log-probability of given actions in ``(-1, 1)`` (clamped away from the edges)."""
+        mean, log_std = self(x)
+        clipped = action.clamp(-1.0 + 1e-6, 1.0 - 1e-6)
+        pre_tanh = torch.atanh(clipped)
+        noise = (pre_tanh - mean) * torch.exp(-log_std)
+        return squashed_log_prob(noise, log_std, pre_tanh)
+
+    def deterministic(self, x: torch.Tensor) -> torch.Tensor:
+        """The mean action ``tanh(mu(x))``, used at evaluation."""
+        return torch.tanh(self(x)[0])
+
+
+def squashed_log_prob(
+    noise: torch.Tensor, log_std: torch.Tensor, pre_tanh: torch.Tensor
+) -> torch.Tensor:
+    """``log N(u; mu, sigma) - sum log(1 - tanh(u)^2)`` written with the standardized noise."""
+    gaussian = -0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
+    # log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), stable for large |u|.
+    correction = 2.0 * (math.log(2.0) - pre_tanh - nn.functional.softplus(-2.0 * pre_tanh))
+    return (gaussian - correction).sum(dim=-1)
+
+
+class TwinQ(nn.Module):
+    """Two Q-networks evaluated as one batched network.
+
+    The members' weights are stacked, so each layer is one batched matrix product instead of
+    two; the first layer is a single matrix product over the shared input. ``forward`` returns
+    shape ``(2, B)``; take ``.min(0)`` for the clipped double-Q value.
+
+    Args:
+        obs_dim: Size of the state the critics read (TERL and RPC: the raw state).
+        action_dim: Size of the normalized action.
+        hidden_dim: Width of the two hidden layers.
+        num_critics: Ensemble size (2 for SAC).
+    """
+
+    def __init__(
+        self, obs_dim: int, action_dim: int, hidden_dim: int = 256, num_critics: int = 2
+    ) -> None:
+        super().__init__()
+        self.num_critics = num_critics
+        self.config = {
+            "obs_dim": obs_dim,
+            "action_dim": action_dim,
+            "hidden_dim": hidden_dim,
+            "num_critics": num_critics,
+        }
+        dims = [obs_dim + action_dim, hidden_dim, hidden_dim, 1]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for d_in, d_out in itertools.pairwise(dims):
+            weight = torch.empty(num_critics, d_in, d_out)
+            for member in range(num_critics):
+                weight[member] = nn.init.orthogonal_(torch.empty(d_out, d_in)).T
+            self.weights.append(nn.Parameter(weight))
+            self.biases.append(nn.Parameter(torch.zeros(num_critics, 1, d_out)))
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Q-values of all members, shape ``(num_critics, B)``."""
+        x = torch.cat([obs, action], dim=-1)
+        e, (d_in, d_out) = self.num_critics, self.weights[0].shape[1:]
+        # Shared input: one (B, in) x (in, E*out) product for the first layer of every member.
+        first = self.weights[0].permute(1, 0, 2).reshape(d_in, e * d_out)
+        h = (x @ first).view(-1, e, d_out).transpose(0, 1) + self.biases[0]
+        for weight, bias in zip(self.weights[1:], self.biases[1:], strict=True):
+            h = torch.baddbmm(bias, h.relu_(), weight)
+        return h.squeeze(-1)
+
+
+@torch.no_grad()
+def soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
+    """``target <- (1 - tau) target + tau online`` for every parameter, in one fused op."""
+    torch._foreach_lerp_(list(target.parameters()), list(online.parameters()), tau)

@@ -1,0 +1,149 @@
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+
+from terl_wrappers.rl import (
+    ActionScaler,
+    Policy,
+    ReplayBuffer,
+    SquashedGaussianActor,
+    TwinQ,
+    episode_seed,
+    load_policy,
+    save_policy,
+    soft_update,
+)
+
+
+def test_twin_q_members_equal_plain_mlps_with_the_same_weights():
+    torch.manual_seed(0)
+    q = TwinQ(obs_dim=5, action_dim=2, hidden_dim=16)
+    obs, action = torch.randn(7, 5), torch.randn(7, 2)
+    out = q(obs, action)
+    assert out.shape == (2, 7)
+    x = torch.cat([obs, action], -1)
+    for member in range(2):
+        h = x
+        for layer, (w, b) in enumerate(zip(q.weights, q.biases, strict=True)):
+            h = h @ w[member] + b[member]
+            if layer < 2:
+                h = torch.relu(h)
+        torch.testing.assert_close(out[member], h.squeeze(-1))
+    assert not torch.allclose(out[0], out[1])  # independently initialized members
+
+
+def test_twin_q_gradients_match_autograd_of_the_plain_computation():
+    torch.manual_seed(1)
+    q = TwinQ(obs_dim=3, action_dim=1, hidden_dim=8)
+    obs, action = torch.randn(4, 3), torch.randn(4, 1, requires_grad=True)
+    q(obs, action).min(0).values.sum().backward()
+    grad_fused = action.grad.clone()
+    action.grad = None
+    x = torch.cat([obs, action], -1)
+    values = []
+    for member in range(2):
+        h = x
+        for layer, (w, b) in enumerate(zip(q.weights, q.biases, strict=True)):
+            h = h @ w[member] + b[member]
+            h = torch.relu(h) if layer < 2 else h
+        values.append(h.squeeze(-1))
+    torch.stack(values).min(0).values.sum().backward()
+    torch.testing.assert_close(grad_fused, action.grad)
+
+
+def test_squashed_gaussian_log_prob_matches_torch_tanh_transform():
+    torch.manual_seed(0)
+    actor = SquashedGaussianActor(input_dim=4, action_dim=3, hidden_dim=32)
+    x = torch.randn(64, 4)
+    action, log_pi = actor.sample(x)
+    assert action.abs().max() < 1
+    mean, log_std = actor(x)
+    reference = torch.distributions.TransformedDistribution(
+        torch.distributions.Normal(mean, log_std.exp()),
+        [torch.distributions.TanhTransform(cache_size=1)],
+    )
+    expected = reference.log_prob(action).sum(-1)
+    torch.testing.assert_close(log_pi, expected, atol=2e-3, rtol=1e-4)
+    torch.testing.assert_close(actor.log_prob(x, action), log_pi, atol=2e-3, rtol=1e-3)
+    assert ((log_std >= -10) & (log_std <= 2)).all()
+
+
+def test_action_scaler_maps_asymmetric_bounds_and_rejects_unbounded_spaces():
+    space = spaces.Box(np.array([-1.0, -0.8, 0.0]), np.array([1.0, 1.1, 4.0]), dtype=np.float32)
+    scaler = ActionScaler(space)
+    np.testing.assert_allclose(scaler.to_env(-np.ones(3)), space.low)
+    np.testing.assert_allclose(scaler.to_env(np.ones(3)), space.high)
+    a = np.array([0.3, -0.2, 0.9], np.float32)
+    np.testing.assert_allclose(scaler.to_normalized(scaler.to_env(a)), a, atol=1e-6)
+    assert scaler.to_env(a).dtype == np.float32
+    with pytest.raises(ValueError, match="finite bounds"):
+        ActionScaler(spaces.Box(-np.inf, np.inf, (2,)))
+    with pytest.raises(TypeError, match="Box action space"):
+        ActionScaler(spaces.Discrete(3))
+
+
+def test_replay_buffer_wraps_around_and_round_trips_its_state():
+    rb = ReplayBuffer(obs_dim=2, action_dim=1, capacity=5, seed=3)
+    for i in range(8):
+        rb.add(
+            np.full(2, i, np.float32),
+            np.full(1, i, np.float32),
+            float(i),
+            np.full(2, i + 1, np.float32),
+            i == 7,
+            np.full(1, i - 1, np.float32),
+        )
+    assert len(rb) == 5
+    assert sorted(rb.state_dict()["reward"].tolist()) == [3, 4, 5, 6, 7]
+    clone = ReplayBuffer(obs_dim=2, action_dim=1, capacity=5, seed=99)
+    clone.load_state_dict(rb.state_dict())
+    a, b = rb.sample(16), clone.sample(16)
+    for x, y in zip(a, b, strict=True):
+        torch.testing.assert_close(x, y)
+    np.testing.assert_array_equal(a.next_obs[:, 0].numpy(), a.obs[:, 0].numpy() + 1)
+    np.testing.assert_array_equal(a.terminated.numpy(), (a.reward == 7).float().numpy())
+
+
+def test_soft_update_moves_targets_by_tau():
+    online, target = torch.nn.Linear(3, 2), torch.nn.Linear(3, 2)
+    before = [p.clone() for p in target.parameters()]
+    soft_update(target, online, 0.25)
+    for t, b, o in zip(target.parameters(), before, online.parameters(), strict=True):
+        torch.testing.assert_close(t, 0.75 * b + 0.25 * o)
+
+
+def test_episode_seeds_are_distinct_and_reproducible():
+    seeds = [episode_seed(1, e) for e in range(100)]
+    assert len(set(seeds)) == 100
+    assert seeds == [episode_seed(1, e) for e in range(100)]
+    assert episode_seed(2, 0) != seeds[0]
+
+
+def test_policy_file_round_trip_gives_identical_actions(tmp_path):
+    torch.manual_seed(0)
+    from terl_wrappers.entropy_model import EntropyModelConfig, TrajectoryEntropyModel
+
+    model = TrajectoryEntropyModel(EntropyModelConfig(obs_dim=6, action_dim=2))
+    policy = Policy(SquashedGaussianActor(30, 2), encoder=model.encoder)
+    path = save_policy(
+        tmp_path / "model.pt",
+        policy,
+        algorithm="sac_terl",
+        env_id="x",
+        encoder={"kind": "terl", "config": model.config.to_dict()},
+    )
+    loaded, meta = load_policy(path)
+    assert meta["algorithm"] == "sac_terl" and meta["env_id"] == "x"
+    obs = np.random.default_rng(0).normal(size=6).astype(np.float32)
+    np.testing.assert_array_equal(loaded.act(obs), policy.act(obs))
+    with pytest.raises(FileNotFoundError):
+        load_policy(tmp_path / "nope.pt")
+    torch.save({"x": 1}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="not a terl-wrappers policy file"):
+        load_policy(tmp_path / "other.pt")
+    assert math.isfinite(float(loaded.act(obs, deterministic=False)[0]))

@@ -1,0 +1,192 @@
+"""The CleanRL-style scripts: real updates, outputs, resume after a forced kill, learning."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from terl_wrappers.rl import load_policy
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "cleanrl_scripts"
+
+
+def load_script(name: str):
+    spec = importlib.util.spec_from_file_location(f"script_{name}", SCRIPTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses resolve the Args' annotations through it
+    spec.loader.exec_module(module)
+    return module
+
+
+def tiny_args(output_dir: Path, **overrides) -> dict:
+    """A run that starts learning at step 256 and ends at 400: 144 real updates."""
+    args = dict(
+        env_id="dm_control/cheetah-run-v0",
+        total_timesteps=400,
+        learning_starts=256,
+        batch_size=64,
+        max_episode_steps=100,
+        eval_every=400,
+        eval_episodes=2,
+        checkpoint_every=200,
+        log_every=50,
+        output_dir=str(output_dir),
+        progress=False,
+        torch_threads=1,
+    )
+    args.update(overrides)
+    return args
+
+
+def scalars(run_dir: Path) -> dict[str, list[float]]:
+    acc = EventAccumulator(str(run_dir), size_guidance={"scalars": 0}).Reload()
+    return {tag: [e.value for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
+
+
+@pytest.mark.parametrize("name", ["sac", "sac_terl"])
+def test_script_trains_with_real_updates_and_writes_its_outputs(tmp_path, name):
+    script = load_script(name)
+    summary = script.main(script.Args(**tiny_args(tmp_path)))
+    run_dir = tmp_path / f"cheetah-run__{name}__seed1"
+    assert json.loads((run_dir / "summary.json").read_text()) == summary
+    assert np.isfinite(summary["eval_return_mean"])
+
+    logged = scalars(run_dir)
+    assert len(logged["losses/critic_loss"]) == 3  # steps 300, 350, 400: updates began at 257
+    assert all(np.isfinite(logged["losses/actor_loss"]))
+    assert logged["charts/SPS"][-1] > 0
+    assert len(logged["eval/return"]) == 1
+    assert len(logged["charts/episodic_return"]) == 4
+
+    policy, meta = load_policy(run_dir / "model.pt")
+    assert meta["algorithm"] == name
+    # The trained actor differs from its initialization under the same seed: updates happened.
+    torch.manual_seed(1)
+    input_dim = 30 if name == "sac_terl" else 17
+    fresh = script.SquashedGaussianActor(input_dim, 6)
+    assert not torch.equal(fresh.net[0].weight, policy.actor.net[0].weight)
+
+    traj = np.load(run_dir / "eval_trajectories.npz")
+    assert traj["states"].shape == (200, 17) and traj["actions"].shape == (200, 6)
+    assert list(traj["lengths"]) == [100, 100]
+    np.testing.assert_allclose(traj["returns"].sum(), traj["rewards"].sum(), rtol=1e-4)
+
+    if name == "sac_terl":
+        assert summary["alpha"] == pytest.approx(1e-5, rel=1e-6)  # the paper's alpha on cheetah-run
+        assert np.isfinite(summary["eval_bits_per_step"])
+        assert all(np.isfinite(logged["terl/bits_per_step"]))
+        # The predictor learned something: the bits of the replayed actions fell.
+        bits = logged["terl/bits_per_step"]
+        assert bits[-1] < bits[0]
+
+
+def test_terl_autotuned_alpha_moves_toward_its_bit_budget(tmp_path):
+    script = load_script("sac_terl")
+    # Random actions cost far more than -30 bits per step, so alpha must grow.
+    summary = script.main(
+        script.Args(
+            **tiny_args(tmp_path),
+            alpha=1e-4,
+            autotune_alpha=True,
+            target_bits=-30.0,
+            alpha_lr=1e-2,
+        )
+    )
+    assert summary["alpha"] > 1e-4
+    logged = scalars(tmp_path / "cheetah-run__sac_terl__seed1")
+    assert logged["terl/alpha"] == sorted(logged["terl/alpha"])
+
+
+def test_terl_literal_actor_objective_runs(tmp_path):
+    script = load_script("sac_terl")
+    summary = script.main(script.Args(**tiny_args(tmp_path), actor_objective="literal"))
+    assert np.isfinite(summary["eval_return_mean"])
+
+
+def test_run_folder_guards_against_overwrite_and_missing_checkpoints(tmp_path):
+    script = load_script("sac")
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        script.main(script.Args(**tiny_args(tmp_path), resume=True))
+    (tmp_path / "cheetah-run__sac__seed1").mkdir()
+    (tmp_path / "cheetah-run__sac__seed1" / "summary.json").write_text("{}")
+    with pytest.raises(FileExistsError, match="--resume"):
+        script.main(script.Args(**tiny_args(tmp_path)))
+    with pytest.raises(TypeError, match="Box action space"):
+        script.main(script.Args(**tiny_args(tmp_path, env_id="CartPole-v1"), run_name="cp"))
+    with pytest.raises(ValueError, match="learning-starts"):
+        script.main(script.Args(**tiny_args(tmp_path, learning_starts=10), run_name="ls"))
+
+
+def cli(args: dict) -> list[str]:
+    out = []
+    for key, value in args.items():
+        flag = "--" + key.replace("_", "-")
+        if isinstance(value, bool):
+            out.append(flag if value else "--no-" + key.replace("_", "-"))
+        else:
+            out += [flag, str(value)]
+    return out
+
+
+def test_resume_after_a_forced_kill_gives_the_uninterrupted_result(tmp_path):
+    args = tiny_args(tmp_path, total_timesteps=700, checkpoint_every=300)
+    command = [sys.executable, str(SCRIPTS / "sac_terl.py"), *cli(args)]
+    env = {**os.environ, "PYTHONHASHSEED": "0"}
+
+    subprocess.run([*command, "--run-name", "straight"], check=True, env=env, timeout=600)
+
+    killed = subprocess.Popen([*command, "--run-name", "killed"], env=env)
+    checkpoint = tmp_path / "killed" / "checkpoint.pt"
+    deadline = time.monotonic() + 600
+    while not checkpoint.exists() and killed.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    killed.send_signal(signal.SIGKILL)
+    killed.wait()
+    assert killed.returncode == -signal.SIGKILL, "the run ended before it could be killed"
+    assert not (tmp_path / "killed" / "model.pt").exists()
+    subprocess.run([*command, "--run-name", "killed", "--resume"], check=True, env=env, timeout=600)
+
+    straight = torch.load(tmp_path / "straight" / "model.pt", weights_only=True)
+    resumed = torch.load(tmp_path / "killed" / "model.pt", weights_only=True)
+    for part in ("actor", "encoder_state"):
+        for key, tensor in straight[part].items():
+            assert torch.equal(tensor, resumed[part][key]), (part, key)
+    for key, tensor in straight["extra"]["entropy_model"].items():
+        assert torch.equal(tensor, resumed["extra"]["entropy_model"][key]), key
+    a = json.loads((tmp_path / "straight" / "summary.json").read_text())
+    b = json.loads((tmp_path / "killed" / "summary.json").read_text())
+    assert a == b
+    returns = scalars(tmp_path / "killed")["charts/episodic_return"]
+    assert len(returns) == 7  # one value per episode: nothing duplicated by the resume
+
+
+def test_sac_with_paper_defaults_learns_pendulum(tmp_path):
+    """A broken loss would not get here: random play scores about -1200 on Pendulum.
+
+    Measured on 2 cores: with these settings evaluation returns are about -150 from step 8000 on.
+    """
+    script = load_script("sac")
+    summary = script.main(
+        script.Args(
+            env_id="Pendulum-v1",
+            total_timesteps=9_000,
+            learning_starts=1_000,
+            eval_every=9_000,
+            eval_episodes=5,
+            log_every=1_000,
+            output_dir=str(tmp_path),
+            progress=False,
+        )
+    )
+    assert summary["eval_return_mean"] > -400, summary
