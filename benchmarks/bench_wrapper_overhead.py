@@ -96,8 +96,10 @@ def main() -> None:
     nll_after = heldout_nll(training, heldout)
 
     print(f"# TERL wrapper overhead on {args.env_id}")
-    print(f"machine: {platform.processor() or platform.machine()}, torch threads "
-          f"{torch.get_num_threads()}, torch {torch.__version__}")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, torch threads "
+        f"{torch.get_num_threads()}, torch {torch.__version__}"
+    )
     print("| measurement | value | target |")
     print("|---|---|---|")
     print(f"| bare env step, median | {np.median(t_bare) * 1e6:.1f} us | |")
@@ -105,8 +107,10 @@ def main() -> None:
     print(f"| inference overhead, median | {inference_us:.1f} us/step | <= 60 us |")
     print(f"| inference + amortized training, mean | {training_ms:.3f} ms/step | <= 1.5 ms |")
     print(f"| updates during the training measurement | {updates} over {steps} steps | |")
-    print(f"| held-out NLL before -> after {warmup + steps} steps | "
-          f"{nll_before:.2f} -> {nll_after:.2f} nats | falls |")
+    print(
+        f"| held-out NLL before -> after {warmup + steps} steps | "
+        f"{nll_before:.2f} -> {nll_after:.2f} nats | falls |"
+    )
 
 
 if __name__ == "__main__":

@@ -1,0 +1,327 @@
+"""Training speed of CleanRL's SAC against the project's sac.py and sac_terl.py, in one run.
+
+Measures env steps per second during the update phase (one env step and one gradient update of
+the critics per step, after ``learning_starts``) on dm_control/cheetah-run-v0, CPU, batch 256,
+for three contenders run as subprocesses with the same ``learning_starts`` and total steps:
+
+  * CleanRL 1.2.0's ``sac_continuous_action.py``, downloaded from PyPI at run time (we may not
+    commit it; the wheel is cached in ``benchmarks/.cache/``, the script's sha256 is checked) and
+    patched in memory for Gymnasium 1.x and DMC's Dict observations by ``CLEANRL_PATCH``: exact
+    string replacements, each required to match once; its update code is untouched;
+  * ``cleanrl_scripts/sac.py`` and ``cleanrl_scripts/sac_terl.py``, with their own defaults.
+
+How: every contender writes the scalar ``charts/SPS`` to TensorBoard every 100 env steps
+(CleanRL's hard-coded interval; the project scripts get ``--log-every 100``), each at the end of
+the loop iteration, after that step's update. Its value is ignored (CleanRL's counts from the
+start, random phase included); only the events' ``wall_time`` is used. At TensorBoard step x both
+codes have done x - learning_starts updates, so one window of steps fits all three: from the
+first log point after learning starts (the first updates, up to 100, are warm-up) to the last
+point CleanRL logs (the largest multiple of 100 below learning_starts + steps), and
+SPS = (end - start) / (wall_time[end] - wall_time[start]). No evaluation falls inside the window:
+CleanRL has none, and the project scripts evaluate (one episode) only after their last log point.
+Runs are interleaved (A B C A B C ...) so that machine noise hits all alike; the table reports the
+median per contender and the ratios sac / CleanRL and sac_terl / CleanRL against their targets.
+Each keeps its own update schedule: CleanRL updates the actor twice every second step and the
+targets every step; the project scripts (the TERL paper's table) once and every second step.
+``--threads N`` sets OMP_NUM_THREADS and MKL_NUM_THREADS for all three (and the project scripts'
+``--torch-threads``); 0 leaves torch's default.
+
+Run, from the repository root (needs the ``sb3`` extra: CleanRL uses SB3's ReplayBuffer):
+
+    python benchmarks/bench_sac_speed.py [--steps 3000] [--learning-starts 2000] [--repeats 3]
+        [--threads 1]
+
+The table is printed and appended, with date, machine and command, to
+``benchmarks/results/sac_speed.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import hashlib
+import os
+import shlex
+import statistics
+import subprocess
+import sys
+import tempfile
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+ROOT = Path(__file__).resolve().parents[1]
+CACHE = ROOT / "benchmarks" / ".cache"
+RESULTS = ROOT / "benchmarks" / "results" / "sac_speed.md"
+ENV_ID = "dm_control/cheetah-run-v0"
+BATCH_SIZE = 256
+LOG_EVERY = 100  # CleanRL's hard-coded logging interval, given to the project scripts too
+NEVER = str(10**9)  # an eval / checkpoint interval no run reaches
+TAG = "charts/SPS"  # logged by all three at the end of a logging iteration
+
+CLEANRL_VERSION = "1.2.0"
+CLEANRL_WHEEL = f"cleanrl-{CLEANRL_VERSION}-py3-none-any.whl"
+CLEANRL_MEMBER = "cleanrl/sac_continuous_action.py"
+CLEANRL_SHA256 = "02df7cfef19d728542403718484b75cfc833cafcc1be1dc34c4e8de112b32027"
+
+# The whole patch of CleanRL's script: (old, new), each old string found exactly once.
+CLEANRL_PATCH: tuple[tuple[str, str], ...] = (
+    # Gymnasium 1.x instead of gym; shimmy registers the dm_control/* ids.
+    ("import gym\n", "import gymnasium as gym\nimport shimmy\n\ngym.register_envs(shimmy)\n"),
+    # DMC observations are a Dict of float64 arrays: flatten them and cast to float32 (not with
+    # DtypeObservation, which breaks when the script later sets the space's dtype to np.float32).
+    (
+        "        env = gym.make(env_id)\n",
+        """\
+        env = gym.make(env_id)
+        if isinstance(env.observation_space, gym.spaces.Dict):
+            env = gym.wrappers.FlattenObservation(env)
+        env = gym.wrappers.TransformObservation(
+            env,
+            lambda obs: obs.astype(np.float32),
+            gym.spaces.Box(-np.inf, np.inf, env.observation_space.shape, np.float32),
+        )
+""",
+    ),
+    # Gymnasium envs have no seed(); the env is seeded by envs.reset(seed=...) below.
+    ("        env.seed(seed)\n", ""),
+    # Reset in the same step, so that the final observation is in infos["final_obs"]; the old
+    # line is `envs = gym.vector.SyncVectorEnv([make_env(..., run_name)])`.
+    (
+        "args.capture_video, run_name)])\n",
+        "args.capture_video, run_name)],\n"
+        "        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,\n"
+        "    )\n",
+    ),
+    ("    obs = envs.reset()\n", "    obs, _ = envs.reset(seed=args.seed)\n"),
+    # The 5-tuple step. A time-limit truncation is no terminal state, as SB3's
+    # handle_timeout_termination made it from gym's info["TimeLimit.truncated"].
+    (
+        "        next_obs, rewards, dones, infos = envs.step(actions)\n",
+        """\
+        next_obs, rewards, terminations, truncations, infos = envs.step(actions)
+        dones = terminations
+""",
+    ),
+    # Episode statistics: one dict of arrays, under final_info with same-step autoreset.
+    (
+        """\
+        for info in infos:
+            if "episode" in info.keys():
+                print(f"global_step={global_step}, episodic_return={info['episode']['r']}")
+                writer.add_scalar("charts/episodic_return", info["episode"]["r"], global_step)
+                writer.add_scalar("charts/episodic_length", info["episode"]["l"], global_step)
+                break
+""",
+        """\
+        if "episode" in infos.get("final_info", {}):
+            episode = infos["final_info"]["episode"]
+            for idx in np.flatnonzero(infos["final_info"]["_episode"]):
+                print(f"global_step={global_step}, episodic_return={episode['r'][idx]}")
+                writer.add_scalar("charts/episodic_return", episode["r"][idx], global_step)
+                writer.add_scalar("charts/episodic_length", episode["l"][idx], global_step)
+                break
+""",
+    ),
+    # The final observation of an ended episode; SB3's ReplayBuffer wants one info dict per env.
+    (
+        """\
+        for idx, d in enumerate(dones):
+            if d:
+                real_next_obs[idx] = infos[idx]["terminal_observation"]
+        rb.add(obs, real_next_obs, actions, rewards, dones, infos)
+""",
+        """\
+        for idx, d in enumerate(terminations | truncations):
+            if d:
+                real_next_obs[idx] = infos["final_obs"][idx]
+        rb.add(obs, real_next_obs, actions, rewards, dones, [{}] * envs.num_envs)
+""",
+    ),
+)
+
+
+@dataclass(frozen=True)
+class Contender:
+    """A training script and its command line for ``total`` env steps."""
+
+    name: str
+    command: Callable[[int], list[str]]
+    target: float | None  # the wanted speed-up over CleanRL; None for CleanRL itself
+
+
+def cleanrl_source() -> str:
+    """CleanRL's SAC script, from the cached wheel (downloaded from PyPI the first time)."""
+    wheel = CACHE / CLEANRL_WHEEL
+    if not wheel.is_file():
+        with tempfile.TemporaryDirectory() as tmp:
+            pip = [sys.executable, "-m", "pip", "download", "--no-deps", "--python-version"]
+            pip += ["3.9", "--only-binary=:all:", f"cleanrl=={CLEANRL_VERSION}", "-d", tmp]
+            subprocess.run(pip, check=True)
+            CACHE.mkdir(parents=True, exist_ok=True)
+            (Path(tmp) / CLEANRL_WHEEL).replace(wheel)
+    with zipfile.ZipFile(wheel) as archive:
+        source = archive.read(CLEANRL_MEMBER)
+    if hashlib.sha256(source).hexdigest() != CLEANRL_SHA256:
+        raise RuntimeError(f"{CLEANRL_MEMBER} in {wheel} is not the reviewed file (sha256)")
+    return source.decode()
+
+
+def patch(source: str) -> str:
+    """Apply ``CLEANRL_PATCH``; fail unless every old string matches exactly once."""
+    for old, new in CLEANRL_PATCH:
+        if (count := source.count(old)) != 1:
+            raise RuntimeError(f"CleanRL patch: {old!r} matches {count} times, not once")
+        source = source.replace(old, new)
+    return source
+
+
+def contenders(cleanrl_script: Path, learning_starts: int, threads: int) -> list[Contender]:
+    """The three scripts, each run in its own working directory (where it writes its logs)."""
+    common = ["--env-id", ENV_ID, "--learning-starts", str(learning_starts)]
+    common += ["--batch-size", str(BATCH_SIZE)]
+
+    def cleanrl(total: int) -> list[str]:
+        script = [sys.executable, str(cleanrl_script)]
+        return [*script, *common, f"--total-timesteps={total}", "--cuda", "False"]
+
+    def project(name: str) -> Callable[[int], list[str]]:
+        script = [sys.executable, str(ROOT / "cleanrl_scripts" / f"{name}.py")]
+        flags = ["--eval-every", NEVER, "--eval-episodes", "1", "--checkpoint-every", NEVER]
+        flags += ["--log-every", str(LOG_EVERY), "--output-dir", ".", "--run-name", "run"]
+        flags += ["--no-progress", "--device", "cpu", "--torch-threads", str(threads)]
+
+        def command(total: int) -> list[str]:
+            return [*script, *common, f"--total-timesteps={total}", *flags]
+
+        return command
+
+    return [
+        Contender("CleanRL sac_continuous_action.py", cleanrl, None),
+        Contender("sac.py", project("sac"), 2.0),
+        Contender("sac_terl.py", project("sac_terl"), 1.5),
+    ]
+
+
+def window(learning_starts: int, steps: int) -> tuple[int, int]:
+    """The TensorBoard steps that bound the measurement (see the module docstring)."""
+    start = (learning_starts // LOG_EVERY + 1) * LOG_EVERY
+    end = (learning_starts + steps - 1) // LOG_EVERY * LOG_EVERY
+    if end <= start:
+        raise SystemExit(f"--steps {steps}: fewer than two log points after learning starts")
+    return start, end
+
+
+def run_once(contender: Contender, total: int, span: tuple[int, int], env: dict[str, str]) -> float:
+    """Train in a fresh folder; return env steps per second over ``span``."""
+    with tempfile.TemporaryDirectory(prefix="bench_sac_speed_") as tmp:
+        run_dir = Path(tmp)
+        log = run_dir / "output.log"
+        with log.open("w") as out:
+            done = subprocess.run(
+                contender.command(total), cwd=run_dir, env=env, stdout=out, stderr=out
+            )
+        if done.returncode:
+            sys.exit(f"{contender.name} failed:\n{log.read_text()[-4000:]}")
+        (events,) = run_dir.rglob("events.out.tfevents.*")
+        accumulator = EventAccumulator(str(events.parent), size_guidance={"scalars": 0})
+        accumulator.Reload()
+        wall = {event.step: event.wall_time for event in accumulator.Scalars(TAG)}
+    start, end = span
+    return (end - start) / (wall[end] - wall[start])
+
+
+def table(runs: list[Contender], sps: dict[str, list[float]]) -> str:
+    """Markdown: median SPS per contender and its ratio to CleanRL's (the one without target)."""
+    medians = {name: statistics.median(values) for name, values in sps.items()}
+    (baseline,) = (medians[c.name] for c in runs if c.target is None)
+    lines = [
+        "| contender | median SPS | runs | vs CleanRL | target |",
+        "|---|---:|---|---:|---|",
+    ]
+    for contender in runs:
+        name, target = contender.name, contender.target
+        median = medians[name]
+        ratio = median / baseline
+        verdict = (
+            "-" if target is None else f"{target:.1f}x ({'met' if ratio >= target else 'missed'})"
+        )
+        runs = ", ".join(f"{value:.1f}" for value in sps[name])
+        lines.append(f"| {name} | {median:.1f} | {runs} | {ratio:.2f}x | {verdict} |")
+    return "\n".join(lines)
+
+
+def cpu_model() -> str:
+    cpuinfo = Path("/proc/cpuinfo")
+    lines = cpuinfo.read_text().splitlines() if cpuinfo.is_file() else []
+    names = [line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")]
+    return names[0] if names else "unknown CPU"
+
+
+def report(body: str, args: argparse.Namespace, span: tuple[int, int]) -> str:
+    now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    threads = args.threads or f"{torch.get_num_threads()} (torch's default)"
+    return (
+        f"## {now}\n\n"
+        f"- Machine: {len(os.sched_getaffinity(0))} CPU cores (`nproc`), `{cpu_model()}`, "
+        f"load average {os.getloadavg()[0]:.2f} at the start\n"
+        f"- torch {torch.__version__} on the CPU, torch threads: {threads}\n"
+        f"- {ENV_ID}, batch {BATCH_SIZE}, learning_starts {args.learning_starts}, "
+        f"{args.steps} update steps per run, SPS over TensorBoard steps {span[0]}..{span[1]}, "
+        f"median of {args.repeats} interleaved repeats\n"
+        f"- Command: `{shlex.join(['python', *sys.argv])}`\n\n"
+        f"{body}\n"
+    )
+
+
+def append_results(text: str) -> None:
+    if not RESULTS.is_file():
+        RESULTS.parent.mkdir(parents=True, exist_ok=True)
+        RESULTS.write_text(
+            "# SAC training speed against CleanRL\n\n"
+            "Appended by `benchmarks/bench_sac_speed.py` (its docstring says what is measured).\n"
+        )
+    with RESULTS.open("a") as out:
+        out.write(f"\n{text}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=3000, help="update steps per run")
+    parser.add_argument("--learning-starts", type=int, default=2000, help="random-action steps")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per contender")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads; 0: torch default")
+    args = parser.parse_args()
+    if args.learning_starts < BATCH_SIZE:
+        parser.error(f"--learning-starts must be at least the batch size {BATCH_SIZE}")
+    span = window(args.learning_starts, args.steps)
+    env = dict(os.environ)
+    if args.threads:
+        env.update(OMP_NUM_THREADS=str(args.threads), MKL_NUM_THREADS=str(args.threads))
+
+    with tempfile.TemporaryDirectory(prefix="bench_sac_speed_cleanrl_") as tmp:
+        script = Path(tmp) / "sac_continuous_action.py"
+        script.write_text(patch(cleanrl_source()))
+        runs = contenders(script, args.learning_starts, args.threads)
+        sps: dict[str, list[float]] = {contender.name: [] for contender in runs}
+        total = args.learning_starts + args.steps
+        for repeat in range(args.repeats):
+            for contender in runs:
+                sps[contender.name].append(run_once(contender, total, span, env))
+                print(
+                    f"repeat {repeat + 1}/{args.repeats}: {contender.name} "
+                    f"{sps[contender.name][-1]:.1f} SPS",
+                    flush=True,
+                )
+
+    text = report(table(runs, sps), args, span)
+    print(f"\n{text}")
+    append_results(text)
+
+
+if __name__ == "__main__":
+    main()

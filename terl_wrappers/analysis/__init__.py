@@ -1,0 +1,75 @@
+"""Analysis of trained runs: robustness sweeps, trajectory compressibility, figures, tables, videos.
+
+Each module is usable on its own and from the ``terl`` command (:mod:`terl_wrappers.cli`):
+
+* :mod:`~terl_wrappers.analysis.robustness`: zero-shot evaluation under the paper's mass, action
+  noise and observation noise grids, into a tidy, resumable CSV;
+* :mod:`~terl_wrappers.analysis.compression`: the paper's bzip2 compressibility of state-action
+  trajectories;
+* :mod:`~terl_wrappers.analysis.plots`: learning curves, robustness curves, action trajectories,
+  compression bars (PNG and SVG);
+* :mod:`~terl_wrappers.analysis.tables`: Markdown tables of scores, performance kept and
+  compressibility;
+* :mod:`~terl_wrappers.analysis.video`: gait videos (MP4/GIF) and filmstrips.
+"""
+
+from terl_wrappers.analysis.compression import (
+    compressed_size,
+    measure_compressibility,
+    normalized_sizes,
+    read_compression,
+    summarize_compression,
+)
+from terl_wrappers.analysis.plots import (
+    plot_action_trajectories,
+    plot_compression,
+    plot_learning_curves,
+    plot_robustness,
+)
+from terl_wrappers.analysis.robustness import (
+    ACTION_NOISE_SIGMAS,
+    MASS_SCALES,
+    OBSERVATION_NOISE_SIGMAS,
+    PAPER_GRIDS,
+    evaluate_robustness,
+    normalized_curves,
+    performance_kept,
+    read_results,
+)
+from terl_wrappers.analysis.runs import RunInfo, find_runs
+from terl_wrappers.analysis.tables import (
+    compression_table,
+    performance_kept_table,
+    scores_table,
+    write_tables,
+)
+from terl_wrappers.analysis.video import filmstrip, record_video, render_rollout
+
+__all__ = [
+    "ACTION_NOISE_SIGMAS",
+    "MASS_SCALES",
+    "OBSERVATION_NOISE_SIGMAS",
+    "PAPER_GRIDS",
+    "RunInfo",
+    "compressed_size",
+    "compression_table",
+    "evaluate_robustness",
+    "filmstrip",
+    "find_runs",
+    "measure_compressibility",
+    "normalized_curves",
+    "normalized_sizes",
+    "performance_kept",
+    "performance_kept_table",
+    "plot_action_trajectories",
+    "plot_compression",
+    "plot_learning_curves",
+    "plot_robustness",
+    "read_compression",
+    "read_results",
+    "record_video",
+    "render_rollout",
+    "scores_table",
+    "summarize_compression",
+    "write_tables",
+]

@@ -1,0 +1,533 @@
+"""Zero-shot robustness of trained policies: the paper's perturbation grids, written to a tidy CSV.
+
+Each trained policy is evaluated without perturbation (the baseline) and under every level of
+every perturbation, ``episodes`` episodes each (the paper: 30), with its deterministic (mean)
+action. One CSV row per episode:
+
+    run,task,method,seed,perturbation,level,episode,return,length
+
+``perturbation`` is ``none`` (baseline, ``level`` 0.0), ``mass`` (``level`` = mass scale),
+``action_noise`` or ``obs_noise`` (``level`` = sigma). The plots and tables place the baseline at
+each perturbation's identity level: mass scale 1.0, noise 0.0.
+
+Episode ``i`` of every block is reset with seed ``seed + i``, for every run, perturbation and
+level alike (common random numbers: differences between levels are not reset luck), and the
+noise wrappers are seeded by that reset seed, so every episode is reproducible on its own.
+
+Resuming: each finished (run, perturbation, level) block is appended to the CSV in one write,
+flushed and synced to disk; an interrupted evaluation loses at most the block it was running. A
+rerun with the same output reads the CSV, drops a torn last line, skips every block it asks for
+that already has its episodes, evaluates again a block with fewer episodes than asked for (e.g.
+``episodes`` raised from 5 to 30), and leaves blocks it does not ask for alone. The CSV does not
+record the evaluation seed: resume with the same ``seed``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import warnings
+from collections import defaultdict
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+from terl_wrappers.analysis.runs import POLICY_FILE, RunInfo, find_runs, task_name, torch_threads
+from terl_wrappers.analysis.stats import CONFIDENCE, average_ci
+from terl_wrappers.envs import make_env
+from terl_wrappers.rl.common import ActionScaler, evaluate, load_policy
+from terl_wrappers.wrappers.perturbations import ActionNoise, MassScale, ObservationNoise
+
+#: The paper's grids: body mass scale, action-noise sigma (relative to half the action range)
+#: and observation-noise sigma (absolute).
+MASS_SCALES: tuple[float, ...] = (0.5, 0.75, 1.25, 1.5)
+ACTION_NOISE_SIGMAS: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3)
+OBSERVATION_NOISE_SIGMAS: tuple[float, ...] = (0.02, 0.04, 0.06, 0.08, 0.1)
+#: Perturbation name -> the paper's levels.
+PAPER_GRIDS: dict[str, tuple[float, ...]] = {
+    "mass": MASS_SCALES,
+    "action_noise": ACTION_NOISE_SIGMAS,
+    "obs_noise": OBSERVATION_NOISE_SIGMAS,
+}
+#: The level at which each perturbation is no perturbation (where the baseline is plotted).
+IDENTITY_LEVELS: dict[str, float] = {"mass": 1.0, "action_noise": 0.0, "obs_noise": 0.0}
+#: ``perturbation`` and ``level`` of the unperturbed rows.
+BASELINE = "none"
+BASELINE_LEVEL = 0.0
+#: Episodes per run and level in the paper.
+PAPER_EPISODES = 30
+#: The CSV's columns, in order.
+COLUMNS: tuple[str, ...] = (
+    "run",
+    "task",
+    "method",
+    "seed",
+    "perturbation",
+    "level",
+    "episode",
+    "return",
+    "length",
+)
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """One row of the robustness CSV."""
+
+    run: str
+    task: str
+    method: str
+    seed: int | None
+    perturbation: str
+    level: float
+    episode: int
+    episode_return: float
+    length: int
+
+    def to_row(self) -> list[str]:
+        return [
+            self.run,
+            self.task,
+            self.method,
+            "" if self.seed is None else str(self.seed),
+            self.perturbation,
+            repr(float(self.level)),
+            str(self.episode),
+            repr(float(self.episode_return)),
+            str(self.length),
+        ]
+
+    @classmethod
+    def from_row(cls, row: Mapping[str, str]) -> EpisodeResult:
+        return cls(
+            run=row["run"],
+            task=row["task"],
+            method=row["method"],
+            seed=int(row["seed"]) if row["seed"] else None,
+            perturbation=row["perturbation"],
+            level=float(row["level"]),
+            episode=int(row["episode"]),
+            episode_return=float(row["return"]),
+            length=int(row["length"]),
+        )
+
+
+def _level_key(level: float) -> float:
+    return round(float(level), 12)
+
+
+def _block_key(r: EpisodeResult) -> tuple[str, str, float]:
+    return r.run, r.perturbation, _level_key(r.level)
+
+
+# ------------------------------------------------------------------------------ perturbations
+def resolve_perturbations(
+    perturbations: Mapping[str, Sequence[float]] | Sequence[str] | None,
+) -> dict[str, tuple[float, ...]]:
+    """Perturbation name -> levels: ``None`` for the paper's grids, names for their paper grids.
+
+    Raises:
+        ValueError: For an unknown name, an empty grid, or a level out of range (mass scale
+            finite and > 0; sigma finite and >= 0).
+    """
+    if perturbations is None:
+        return dict(PAPER_GRIDS)
+    if isinstance(perturbations, str):
+        perturbations = [perturbations]
+    if not isinstance(perturbations, Mapping):
+        perturbations = {name: PAPER_GRIDS.get(name, ()) for name in perturbations}
+    grids: dict[str, tuple[float, ...]] = {}
+    for name, levels in perturbations.items():
+        if name not in PAPER_GRIDS:
+            raise ValueError(f"unknown perturbation {name!r}; known: {', '.join(PAPER_GRIDS)}")
+        levels = tuple(dict.fromkeys(float(v) for v in levels))  # in order, without repeats
+        if not levels:
+            raise ValueError(f"perturbation {name!r} has no levels")
+        for level in levels:
+            low_ok = level > 0 if name == "mass" else level >= 0
+            if not (math.isfinite(level) and low_ok):
+                bound = "> 0" if name == "mass" else ">= 0"
+                raise ValueError(f"{name} level {level} must be finite and {bound}")
+        grids[name] = levels
+    return grids
+
+
+@contextmanager
+def perturbed(
+    env: gym.Env[Any, Any], perturbation: str, level: float
+) -> Iterator[gym.Env[Any, Any]]:
+    """``env`` under one perturbation; the inner env is left as it was on exit (masses restored).
+
+    Args:
+        env: The environment (as :func:`~terl_wrappers.make_env` makes it).
+        perturbation: ``"none"``, ``"mass"``, ``"action_noise"`` or ``"obs_noise"``.
+        level: Mass scale or noise sigma (ignored for ``"none"``).
+    """
+    if perturbation == BASELINE:
+        yield env
+    elif perturbation == "mass":
+        wrapped = MassScale(env, level)
+        try:
+            yield wrapped
+        finally:
+            wrapped.restore()
+    elif perturbation == "action_noise":
+        yield ActionNoise(env, level)
+    elif perturbation == "obs_noise":
+        yield ObservationNoise(env, level)
+    else:
+        raise ValueError(f"unknown perturbation {perturbation!r}")
+
+
+# -------------------------------------------------------------------------------------- CSV I/O
+def read_results(path: str | os.PathLike[str]) -> list[EpisodeResult]:
+    """Read a robustness CSV written by :func:`evaluate_robustness`.
+
+    A torn last line (an evaluation interrupted, or still writing) is left out with a warning.
+
+    Raises:
+        FileNotFoundError: If the file does not exist.
+        ValueError: If its header is not :data:`COLUMNS`.
+    """
+    rows, torn = _read(Path(path))
+    if torn:
+        warnings.warn(f"{path}: incomplete last line left out", stacklevel=2)
+    return rows
+
+
+def _read(path: Path) -> tuple[list[EpisodeResult], bool]:
+    """Rows of the CSV and whether it ended in a torn line (which is left out)."""
+    if not path.is_file():
+        raise FileNotFoundError(f"robustness results not found: {path} is not a file")
+    text = path.read_text()
+    torn = False
+    if text and not text.endswith("\n"):  # an interrupted write: drop the partial last line
+        text, torn = text[: text.rfind("\n") + 1], True
+    reader = csv.DictReader(io.StringIO(text))
+    if tuple(reader.fieldnames or ()) != COLUMNS:
+        raise ValueError(
+            f"{path} is not a robustness CSV: its columns are {reader.fieldnames}, expected "
+            f"{list(COLUMNS)}"
+        )
+    return [EpisodeResult.from_row(row) for row in reader], torn
+
+
+def _write_all(path: Path, rows: Sequence[EpisodeResult]) -> None:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(COLUMNS)
+    writer.writerows(r.to_row() for r in rows)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("w") as f:
+        f.write(buffer.getvalue())
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _append(path: Path, rows: Sequence[EpisodeResult]) -> None:
+    buffer = io.StringIO()
+    csv.writer(buffer, lineterminator="\n").writerows(r.to_row() for r in rows)
+    with path.open("a") as f:
+        f.write(buffer.getvalue())
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _finished_blocks(
+    path: Path, wanted: set[tuple[str, str, float]], episodes: int
+) -> set[tuple[str, str, float]]:
+    """The wanted blocks already complete in ``path``.
+
+    Rewrites the file without a torn last line and without the rows of wanted blocks that have
+    fewer than ``episodes`` episodes (they are evaluated again); other blocks are kept as they are.
+    """
+    if not path.exists() or path.stat().st_size == 0:
+        _write_all(path, [])
+        return set()
+    rows, torn = _read(path)
+    episodes_of: dict[tuple[str, str, float], set[int]] = defaultdict(set)
+    for r in rows:
+        episodes_of[_block_key(r)].add(r.episode)
+    needed = set(range(episodes))
+    finished = {key for key in wanted if needed <= episodes_of.get(key, set())}
+    stale = {key for key in wanted if key in episodes_of and key not in finished}
+    if torn or stale:
+        _write_all(path, [r for r in rows if _block_key(r) not in stale])
+    return finished
+
+
+# ----------------------------------------------------------------------------------- evaluation
+def evaluate_robustness(
+    policies: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+    perturbations: Mapping[str, Sequence[float]] | Sequence[str] | None = None,
+    episodes: int = PAPER_EPISODES,
+    output: str | os.PathLike[str] = "robustness.csv",
+    *,
+    seed: int = 0,
+    max_episode_steps: int | None = None,
+    env_id: str | None = None,
+    baseline: bool = True,
+    deterministic: bool = True,
+    progress: bool = True,
+    threads: int | None = 1,
+) -> Path:
+    """Evaluate trained policies under perturbations, appending one CSV row per episode.
+
+    Args:
+        policies: Run folders, ``model.pt`` files, or folders above run folders (searched for
+            ``model.pt``). Each run's task and method come from its ``summary.json`` or
+            ``model.pt``; its name (the folder's) must be unique.
+        perturbations: ``None`` for every paper grid (:data:`PAPER_GRIDS`); names
+            (``["mass", "obs_noise"]``) for their paper grids; or ``{name: levels}``.
+        episodes: Episodes per run and level (the paper: 30).
+        output: The CSV; if it exists, its complete blocks are kept and skipped.
+        seed: Reset seed of episode 0 of every block (episode ``i``: ``seed + i``).
+        max_episode_steps: Override the task's episode length (for quick checks).
+        env_id: Evaluate on this task instead of the one each policy was trained on.
+        baseline: Also evaluate without perturbation (``perturbation="none"``); the tables and
+            normalized plots need it.
+        deterministic: Act with the mean action (the paper's evaluation) instead of sampling.
+        progress: Show a progress bar (episodes).
+        threads: Torch CPU threads while evaluating, restored after; one is fastest for
+            inference on one observation at a time (see
+            :func:`~terl_wrappers.analysis.runs.torch_threads`). ``None`` keeps torch's setting.
+
+    Returns:
+        The CSV's path.
+
+    Raises:
+        FileNotFoundError: If a policy path does not exist or holds no ``model.pt``.
+        ValueError: For bad perturbations or counts, duplicate run names, or an existing CSV
+            with other columns.
+    """
+    grids = resolve_perturbations(perturbations)
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be a positive int, got {episodes!r}")
+    if max_episode_steps is not None and max_episode_steps < 1:
+        raise ValueError(f"max_episode_steps must be positive, got {max_episode_steps}")
+    runs = find_runs(policies, needs=POLICY_FILE)
+    path = Path(output)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    blocks: list[tuple[str, float]] = [(BASELINE, BASELINE_LEVEL)] if baseline else []
+    blocks += [(name, level) for name, levels in grids.items() for level in levels]
+    wanted = {(run.run, name, _level_key(level)) for run in runs for name, level in blocks}
+    finished = _finished_blocks(path, wanted, episodes)
+    todo = {
+        run.run: [b for b in blocks if (run.run, b[0], _level_key(b[1])) not in finished]
+        for run in runs
+    }
+    total = episodes * sum(len(v) for v in todo.values())
+    with (
+        torch_threads(threads),
+        tqdm(total=total, disable=not progress, desc="robustness", unit="ep") as bar,
+    ):
+        for run in runs:
+            if todo[run.run]:
+                _evaluate_run(
+                    run,
+                    todo[run.run],
+                    episodes=episodes,
+                    path=path,
+                    seed=seed,
+                    max_episode_steps=max_episode_steps,
+                    env_id=env_id,
+                    deterministic=deterministic,
+                    bar=bar,
+                )
+    return path
+
+
+def _evaluate_run(
+    run: RunInfo,
+    blocks: Sequence[tuple[str, float]],
+    *,
+    episodes: int,
+    path: Path,
+    seed: int,
+    max_episode_steps: int | None,
+    env_id: str | None,
+    deterministic: bool,
+    bar: tqdm,
+) -> None:
+    policy, meta = load_policy(run.policy_path)
+    task_id = env_id or meta["env_id"]
+    task = run.task if env_id is None else task_name(env_id)
+    kwargs = {"max_episode_steps": max_episode_steps} if max_episode_steps else {}
+    env = make_env(task_id, record_statistics=False, **kwargs)
+    scaler = ActionScaler(env.action_space)
+    try:
+        for perturbation, level in blocks:
+            bar.set_postfix_str(f"{run.run} {perturbation}={level:g}", refresh=False)
+            rows = []
+            with perturbed(env, perturbation, level) as penv:
+                for episode in range(episodes):
+                    result = evaluate(
+                        policy, penv, scaler, 1, seed=seed + episode, deterministic=deterministic
+                    )
+                    rows.append(
+                        EpisodeResult(
+                            run=run.run,
+                            task=task,
+                            method=run.method,
+                            seed=run.seed,
+                            perturbation=perturbation,
+                            level=float(level),
+                            episode=episode,
+                            episode_return=float(result.returns[0]),
+                            length=int(result.lengths[0]),
+                        )
+                    )
+                    bar.update(1)
+            _append(path, rows)
+    finally:
+        env.close()
+
+
+# ---------------------------------------------------------------------------------- aggregation
+def run_means(results: Sequence[EpisodeResult]) -> dict[tuple[str, str, str, str, float], float]:
+    """Mean return per ``(task, method, run, perturbation, level)`` over its episodes."""
+    groups: dict[tuple[str, str, str, str, float], list[float]] = defaultdict(list)
+    for r in results:
+        key = (r.task, r.method, r.run, r.perturbation, _level_key(r.level))
+        groups[key].append(r.episode_return)
+    return {key: float(np.mean(v)) for key, v in groups.items()}
+
+
+def _baselines(
+    means: Mapping[tuple[str, str, str, str, float], float],
+) -> dict[tuple[str, str, str], float]:
+    return {
+        (task, method, run): value
+        for (task, method, run, pert, _), value in means.items()
+        if pert == BASELINE
+    }
+
+
+def _levels(
+    means: Mapping[tuple[str, str, str, str, float], float], perturbation: str
+) -> list[float]:
+    levels = {level for (_, _, _, pert, level) in means if pert == perturbation}
+    return sorted(levels | {IDENTITY_LEVELS[perturbation]})
+
+
+def task_normalizers(results: Sequence[EpisodeResult]) -> dict[str, float]:
+    """Per task, the best method's unperturbed mean return (mean over that method's runs).
+
+    Raises:
+        ValueError: If a task has no baseline rows, or its best baseline is not positive.
+    """
+    means = run_means(results)
+    per_method: dict[tuple[str, str], list[float]] = defaultdict(list)
+    for (task, method, _), value in _baselines(means).items():
+        per_method[(task, method)].append(value)
+    best: dict[str, float] = {}
+    for (task, _), values in per_method.items():
+        best[task] = max(best.get(task, -math.inf), float(np.mean(values)))
+    for task in {r.task for r in results}:
+        if task not in best:
+            raise ValueError(
+                f"task {task!r} has no unperturbed rows (perturbation 'none'): evaluate with the "
+                "baseline to normalize"
+            )
+        if best[task] <= 0:
+            raise ValueError(f"task {task!r}: the best unperturbed return {best[task]} is not > 0")
+    return best
+
+
+@dataclass(frozen=True)
+class CurvePoint:
+    """One point of an aggregated robustness curve."""
+
+    level: float
+    mean: float
+    ci: float
+    tasks: int
+
+
+def normalized_curves(
+    results: Sequence[EpisodeResult], confidence: float = CONFIDENCE
+) -> dict[str, dict[str, list[CurvePoint]]]:
+    """The paper's aggregate robustness curves: perturbation -> method -> points.
+
+    Each run's mean return at a level is divided by its task's normalizer (the best method's
+    unperturbed mean on that task, :func:`task_normalizers`); a method's point is the average over
+    tasks of the mean over its runs, with the confidence interval of :func:`average_ci`. The
+    point at the identity level (mass 1.0, noise 0.0) is the baseline. A method is averaged over
+    the tasks it has results for at that level (``tasks`` says how many).
+    """
+    means = run_means(results)
+    normalizers = task_normalizers(results)
+    baselines = _baselines(means)
+    perturbations = [p for p in PAPER_GRIDS if any(r.perturbation == p for r in results)]
+    methods = sorted({r.method for r in results})
+    curves: dict[str, dict[str, list[CurvePoint]]] = {}
+    for pert in perturbations:
+        curves[pert] = {}
+        for method in methods:
+            points = []
+            for level in _levels(means, pert):
+                per_task: dict[str, list[float]] = defaultdict(list)
+                if level == IDENTITY_LEVELS[pert]:
+                    items = list(baselines.items())
+                else:
+                    items = [
+                        ((t, m, run), v)
+                        for (t, m, run, p, lv), v in means.items()
+                        if p == pert and lv == level
+                    ]
+                for (task, m, _), value in items:
+                    if m == method:
+                        per_task[task].append(value / normalizers[task])
+                if per_task:
+                    mean, ci = average_ci(list(per_task.values()), confidence)
+                    points.append(CurvePoint(level, mean, ci, len(per_task)))
+            if points:
+                curves[pert][method] = points
+    return curves
+
+
+def performance_kept(
+    results: Sequence[EpisodeResult], *, pooled: bool = False
+) -> dict[str, dict[str, dict[float, float]]]:
+    """The paper's "performance kept" tables: perturbation -> method -> level -> percent.
+
+    Per method and task, ``100 * mean perturbed return / mean unperturbed return`` (means over
+    the method's runs on the task), averaged over tasks (every task weighs the same). With
+    ``pooled``, the ratio of the returns pooled over tasks instead (tasks with larger returns
+    weigh more). Tasks without a positive baseline mean are left out.
+    """
+    means = run_means(results)
+    baselines = _baselines(means)
+    base_mean: dict[tuple[str, str], list[float]] = defaultdict(list)
+    for (task, method, _), v in baselines.items():
+        base_mean[(task, method)].append(v)
+    table: dict[str, dict[str, dict[float, float]]] = {}
+    for pert in (p for p in PAPER_GRIDS if any(r.perturbation == p for r in results)):
+        table[pert] = {}
+        values: dict[tuple[str, float], dict[str, list[float]]] = defaultdict(
+            lambda: defaultdict(list)
+        )
+        for (task, method, _, p, level), v in means.items():
+            if p == pert:
+                values[(method, level)][task].append(v)
+        for (method, level), per_task in sorted(values.items()):
+            ratios, num, den = [], 0.0, 0.0
+            for task, vals in per_task.items():
+                base = base_mean.get((task, method))
+                if not base or np.mean(base) <= 0:
+                    continue
+                ratios.append(np.mean(vals) / np.mean(base))
+                num, den = num + float(np.mean(vals)), den + float(np.mean(base))
+            if ratios:
+                kept = num / den if pooled else float(np.mean(ratios))
+                table[pert].setdefault(method, {})[level] = 100.0 * kept
+    return table

@@ -1,0 +1,244 @@
+"""Finding run folders and naming their task, method and seed.
+
+A run folder is what the CleanRL-style scripts write, ``runs/<task>__<script>__seed<seed>/``:
+TensorBoard events, ``model.pt``, ``eval_trajectories.npz`` and ``summary.json``. The analysis
+tools accept a run folder, a file in it (``model.pt``, ``eval_trajectories.npz``), or any folder
+above run folders (e.g. ``runs/``), which is searched recursively.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+#: File names inside a run folder.
+POLICY_FILE = "model.pt"
+TRAJECTORIES_FILE = "eval_trajectories.npz"
+SUMMARY_FILE = "summary.json"
+EVENTS_GLOB = "events.out.tfevents.*"
+
+#: Display names of the scripts' ``algorithm`` strings (others are shown as they are).
+METHOD_LABELS: dict[str, str] = {
+    "sac_terl": "TERL",
+    "sac_rpc": "RPC",
+    "rpc_orig": "RPC-Orig",
+    "sac_lzsac": "LZ-SAC",
+    "sac": "SAC",
+}
+#: Order of the methods in tables and legends (the paper's); unknown methods follow, sorted.
+METHOD_ORDER: tuple[str, ...] = ("sac_terl", "sac_rpc", "rpc_orig", "sac_lzsac", "sac")
+#: Order of the paper's tasks (short names as in run folder names); unknown tasks follow, sorted.
+TASK_ORDER: tuple[str, ...] = (
+    "H1Walk",
+    "hopper-stand",
+    "walker-walk",
+    "cheetah-run",
+    "humanoid-walk",
+    "quadruped-walk",
+)
+
+_RUN_NAME = re.compile(r"^(?P<task>.+)__(?P<method>.+)__seed(?P<seed>-?\d+)$")
+
+
+def task_name(env_id: str) -> str:
+    """The short task name of a Gymnasium id, as in run folder names.
+
+    Example:
+        >>> task_name("dm_control/cheetah-run-v0"), task_name("terl/H1Walk-v0")
+        ('cheetah-run', 'H1Walk')
+    """
+    return re.sub(r"-v\d+$", "", env_id.split("/")[-1])
+
+
+def task_label(task: str) -> str:
+    """A task's display name.
+
+    Example:
+        >>> task_label("cheetah-run"), task_label("H1Walk")
+        ('Cheetah Run', 'H1 Walk')
+    """
+    words = re.sub(r"(?<=[a-z0-9])(?=[A-Z])", " ", task).replace("-", " ").replace("_", " ")
+    return " ".join(w[:1].upper() + w[1:] for w in words.split())
+
+
+def method_label(method: str) -> str:
+    """A method's display name (``"sac_terl"`` -> ``"TERL"``)."""
+    return METHOD_LABELS.get(method, method)
+
+
+def _ordered(values: Iterable[str], order: Sequence[str]) -> list[str]:
+    unique = set(values)
+    known = [v for v in order if v in unique]
+    return known + sorted(unique - set(order))
+
+
+def order_methods(methods: Iterable[str]) -> list[str]:
+    """Methods in the paper's order, then the others sorted."""
+    return _ordered(methods, METHOD_ORDER)
+
+
+def order_tasks(tasks: Iterable[str]) -> list[str]:
+    """Tasks in the paper's order, then the others sorted."""
+    return _ordered(tasks, TASK_ORDER)
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """What the analysis tools need to know about one run.
+
+    Attributes:
+        run: The run's name (its folder's name); unique among the runs analysed together.
+        task: Short task name (``"cheetah-run"``).
+        method: The training script's ``algorithm`` (``"sac"``, ``"sac_terl"``, ...).
+        seed: The training seed, or ``None`` if unknown.
+        env_id: The Gymnasium id, or ``""`` if unknown.
+        folder: The run folder.
+        policy: The policy file, if it is not ``folder/model.pt``.
+    """
+
+    run: str
+    task: str
+    method: str
+    seed: int | None
+    env_id: str
+    folder: Path
+    policy: Path | None = None
+
+    @property
+    def policy_path(self) -> Path:
+        """The run's policy file (``model.pt`` unless another file was given)."""
+        return self.policy if self.policy is not None else self.folder / POLICY_FILE
+
+    @property
+    def trajectories_path(self) -> Path:
+        """``eval_trajectories.npz`` of the run."""
+        return self.folder / TRAJECTORIES_FILE
+
+    @classmethod
+    def from_folder(cls, folder: str | os.PathLike[str], policy: Path | None = None) -> RunInfo:
+        """Read a run's metadata: ``summary.json``, else ``model.pt``, else the folder's name.
+
+        Args:
+            folder: The run folder.
+            policy: The policy file, if it is not ``folder/model.pt``.
+
+        Raises:
+            ValueError: If the method or the task cannot be found out.
+        """
+        folder = Path(folder)
+        meta: dict[str, Any] = {}
+        summary = folder / SUMMARY_FILE
+        if summary.is_file() and policy is None:
+            meta.update(json.loads(summary.read_text()))
+        policy_path = policy if policy is not None else folder / POLICY_FILE
+        if ("algorithm" not in meta or "env_id" not in meta) and policy_path.is_file():
+            state = torch.load(policy_path, map_location="cpu", weights_only=True)
+            if isinstance(state, dict):
+                meta.setdefault("algorithm", state.get("algorithm"))
+                meta.setdefault("env_id", state.get("env_id"))
+        match = _RUN_NAME.match(folder.name)
+        env_id = meta.get("env_id") or ""
+        method = meta.get("algorithm") or (match["method"] if match else None)
+        task = task_name(env_id) if env_id else (match["task"] if match else None)
+        seed = meta.get("seed")
+        if seed is None and match:
+            seed = int(match["seed"])
+        if method is None or task is None:
+            raise ValueError(
+                f"cannot tell the method and task of {folder}: it has no {SUMMARY_FILE} or "
+                f"{POLICY_FILE}, and its name is not <task>__<script>__seed<seed>"
+            )
+        renamed = policy is not None and policy.name != POLICY_FILE
+        return cls(
+            run=policy.stem if renamed else folder.name,
+            task=task,
+            method=str(method),
+            seed=None if seed is None else int(seed),
+            env_id=str(env_id),
+            folder=folder,
+            policy=policy,
+        )
+
+
+def _search(path: Path, pattern: str) -> list[Path]:
+    """Folders at or below ``path`` holding a file matching ``pattern``, sorted."""
+    if any(path.glob(pattern)):
+        return [path]
+    return sorted({p.parent for p in path.rglob(pattern) if p.is_file()})
+
+
+def find_runs(
+    paths: str | os.PathLike[str] | Sequence[str | os.PathLike[str]], *, needs: str
+) -> list[RunInfo]:
+    """The runs named by ``paths``: run folders, files in them, or folders above them.
+
+    Args:
+        paths: One path or several.
+        needs: The file a run must hold to count: ``"model.pt"``, ``"eval_trajectories.npz"``,
+            or ``"events"`` (TensorBoard event files).
+
+    Raises:
+        FileNotFoundError: If a path does not exist, or holds no run with the needed file.
+        ValueError: If two runs have the same name (their folders' names must differ).
+    """
+    if isinstance(paths, str | os.PathLike):
+        paths = [paths]
+    pattern = EVENTS_GLOB if needs == "events" else needs
+    runs: list[RunInfo] = []
+    for raw in paths:
+        path = Path(raw)
+        if not path.exists():
+            raise FileNotFoundError(f"{path} does not exist")
+        if path.is_file():
+            is_policy = needs == POLICY_FILE and path.suffix == ".pt"
+            if not (is_policy or path.match(pattern)):
+                raise FileNotFoundError(f"{path}: expected a run folder or a {needs} file")
+            # A policy file other than model.pt is its own run, named after the file.
+            policy = path if is_policy and path.name != POLICY_FILE else None
+            runs.append(RunInfo.from_folder(path.parent, policy=policy))
+            continue
+        folders = _search(path, pattern)
+        if not folders:
+            raise FileNotFoundError(f"no run folder with {needs} at or below {path}")
+        runs.extend(RunInfo.from_folder(folder) for folder in folders)
+    names = [r.run for r in runs]
+    duplicates = sorted({n for n in names if names.count(n) > 1})
+    if duplicates:
+        raise ValueError(
+            f"several runs are named {duplicates}: run names (folder names) must be unique "
+            "among the runs analysed together"
+        )
+    return runs
+
+
+@contextmanager
+def torch_threads(threads: int | None) -> Iterator[None]:
+    """Run the block with ``threads`` torch CPU threads, then restore the previous count.
+
+    Rollouts run the policy on one observation at a time; for such tiny matrix products torch's
+    intra-op threads cost more than they save, and on a loaded machine far more (measured here:
+    80 us per action with 1 thread, 7-15 ms with 2 threads while another process used the
+    cores). ``None`` leaves torch's setting alone.
+
+    Raises:
+        ValueError: If ``threads`` is not positive.
+    """
+    if threads is None:
+        yield
+        return
+    if threads < 1:
+        raise ValueError(f"torch threads must be positive, got {threads}")
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)

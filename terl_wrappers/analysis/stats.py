@@ -1,0 +1,90 @@
+"""Means and confidence intervals as the paper reports them (90%, over seeds).
+
+Intervals use Student's t distribution (``n - 1`` degrees of freedom): with the few seeds of a
+typical run set, the normal quantile would understate the uncertainty.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+#: The paper's confidence level.
+CONFIDENCE = 0.9
+
+
+def t_quantile(confidence: float, dof: float) -> float:
+    """The two-sided ``confidence`` quantile of Student's t with ``dof`` degrees of freedom."""
+    from scipy.special import stdtrit  # lazily: scipy is slow to import
+
+    return float(stdtrit(dof, 0.5 + confidence / 2))
+
+
+def _validate_confidence(confidence: float) -> float:
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    return float(confidence)
+
+
+def mean_ci(
+    values: Sequence[float] | np.ndarray, confidence: float = CONFIDENCE
+) -> tuple[float, float]:
+    """Mean and half-width of its ``confidence`` interval (Student t, ``n - 1`` dof).
+
+    The half-width is NaN for fewer than two values (no spread to estimate).
+
+    Raises:
+        ValueError: If ``values`` is empty or ``confidence`` not in (0, 1).
+
+    Example:
+        >>> mean, half = mean_ci([1.0, 2.0, 3.0])
+        >>> round(mean, 3), round(half, 3)  # t(0.95, 2 dof) = 2.920, sem = 0.577
+        (2.0, 1.686)
+    """
+    confidence = _validate_confidence(confidence)
+    x = np.asarray(values, dtype=np.float64).reshape(-1)
+    if x.size == 0:
+        raise ValueError("mean_ci needs at least one value")
+    mean = float(x.mean())
+    if x.size < 2:
+        return mean, math.nan
+    sem = float(x.std(ddof=1)) / math.sqrt(x.size)
+    return mean, t_quantile(confidence, x.size - 1) * sem
+
+
+def average_ci(
+    groups: Sequence[Sequence[float] | np.ndarray], confidence: float = CONFIDENCE
+) -> tuple[float, float]:
+    """Mean over groups of each group's mean, and the half-width of its confidence interval.
+
+    For the paper's aggregates over tasks: each group holds one task's per-seed values, the
+    estimate is the average of the task means (every task weighs the same, whatever its number
+    of seeds), and its standard error ``sqrt(sum_g s_g^2 / n_g) / G`` combines the tasks'
+    independent errors (the spread *between* tasks is not noise). The t quantile uses the
+    Welch-Satterthwaite degrees of freedom. The half-width is NaN if a group has fewer than two
+    values.
+
+    Raises:
+        ValueError: If there is no group, or a group is empty.
+
+    Example:
+        >>> mean, half = average_ci([[1.0, 1.0], [3.0, 3.0]])
+        >>> mean, half
+        (2.0, 0.0)
+    """
+    confidence = _validate_confidence(confidence)
+    arrays = [np.asarray(g, dtype=np.float64).reshape(-1) for g in groups]
+    if not arrays or any(a.size == 0 for a in arrays):
+        raise ValueError("average_ci needs at least one group, and no empty group")
+    mean = float(np.mean([a.mean() for a in arrays]))
+    if any(a.size < 2 for a in arrays):
+        return mean, math.nan
+    variances = np.array([a.var(ddof=1) / a.size for a in arrays])  # squared sem per group
+    sem = math.sqrt(variances.sum()) / len(arrays)
+    if sem == 0.0:
+        return mean, 0.0
+    dof_terms = np.array([v**2 / (a.size - 1) for v, a in zip(variances, arrays, strict=True)])
+    dof = variances.sum() ** 2 / dof_terms.sum()
+    return mean, t_quantile(confidence, dof) * sem

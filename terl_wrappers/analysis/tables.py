@@ -1,0 +1,268 @@
+"""The paper's tables as Markdown: scores, performance kept under perturbations, compressibility.
+
+* Scores: mean over seeds ± the half-width of the 90% confidence interval of the mean (Student t,
+  ``n - 1`` degrees of freedom), one row per task, one column per method; the best mean of each
+  task in bold. The score of a run is its final evaluation return (``summary.json``'s
+  ``eval_return_mean``), or its mean unperturbed return in a robustness CSV.
+* Performance kept: ``100 * perturbed / unperturbed`` mean return per method and level, averaged
+  over tasks (:func:`~terl_wrappers.analysis.robustness.performance_kept`); the best method of
+  each level in bold.
+* Compressibility: normalized compressed size per task and on average (lower is better, so the
+  smallest is bold).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections import defaultdict
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from terl_wrappers.analysis.compression import (
+    CompressionResult,
+    normalized_sizes,
+    read_compression,
+    summarize_compression,
+)
+from terl_wrappers.analysis.robustness import (
+    BASELINE,
+    PAPER_GRIDS,
+    EpisodeResult,
+    performance_kept,
+    read_results,
+    run_means,
+)
+from terl_wrappers.analysis.runs import (
+    SUMMARY_FILE,
+    find_runs,
+    method_label,
+    order_methods,
+    order_tasks,
+    task_label,
+)
+from terl_wrappers.analysis.stats import CONFIDENCE, mean_ci
+
+#: Row titles of the performance-kept tables, as in the paper.
+KEPT_TITLES: dict[str, tuple[str, str]] = {
+    "mass": ("Mass scale", "s"),
+    "action_noise": ("Action noise strength", "σ"),
+    "obs_noise": ("Obs noise strength", "σ"),
+}
+#: Section titles of the performance-kept tables in :func:`write_tables`.
+SECTION_TITLES: dict[str, str] = {
+    "mass": "mass change",
+    "action_noise": "action noise",
+    "obs_noise": "observation noise",
+}
+
+Scores = Mapping[tuple[str, str], Sequence[float]]
+
+
+def _digits(values: Sequence[float]) -> int:
+    """Decimals for a table: none for returns in the hundreds, more for small numbers."""
+    finite = [abs(v) for v in values if math.isfinite(v) and v != 0]
+    if not finite:
+        return 0
+    scale = max(finite)
+    return 0 if scale >= 100 else 1 if scale >= 10 else 2
+
+
+def _markdown(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join([" --- "] * len(header)) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def scores_from_runs(
+    runs: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+) -> dict[tuple[str, str], list[float]]:
+    """``{(task, method): [final evaluation return of each seed]}`` from runs' ``summary.json``.
+
+    Raises:
+        FileNotFoundError: If a path does not exist or holds no ``summary.json``.
+    """
+    scores: dict[tuple[str, str], list[float]] = defaultdict(list)
+    for run in find_runs(runs, needs=SUMMARY_FILE):
+        summary = json.loads((run.folder / SUMMARY_FILE).read_text())
+        if "eval_return_mean" in summary:
+            scores[(run.task, run.method)].append(float(summary["eval_return_mean"]))
+    return dict(scores)
+
+
+def scores_from_robustness(results: Sequence[EpisodeResult]) -> dict[tuple[str, str], list[float]]:
+    """``{(task, method): [mean unperturbed return of each run]}`` from robustness rows."""
+    scores: dict[tuple[str, str], list[float]] = defaultdict(list)
+    for (task, method, _, pert, _), value in sorted(run_means(results).items()):
+        if pert == BASELINE:
+            scores[(task, method)].append(value)
+    return dict(scores)
+
+
+def scores_table(scores: Scores, confidence: float = CONFIDENCE) -> str:
+    """Markdown: one row per task, one column per method, ``mean ± CI`` over seeds.
+
+    Example:
+        >>> scores = {("cheetah-run", "sac"): [800.0, 820.0]}
+        >>> scores[("cheetah-run", "sac_terl")] = [850.0, 830.0]
+        >>> print(scores_table(scores))
+        | Task | TERL | SAC |
+        | --- | --- | --- |
+        | Cheetah Run | **840 ± 63** | 810 ± 63 |
+        <BLANKLINE>
+        Mean ± 90% CI of the mean over seeds (Student t, n−1 dof); n = 2 seeds per cell.
+        <BLANKLINE>
+    """
+    if not scores:
+        raise ValueError("no scores to tabulate")
+    tasks = order_tasks(t for t, _ in scores)
+    methods = order_methods(m for _, m in scores)
+    rows = []
+    for task in tasks:
+        stats = {
+            m: mean_ci(scores[(task, m)], confidence) for m in methods if scores.get((task, m))
+        }
+        digits = _digits([s[0] for s in stats.values()])
+        best = max((s[0] for s in stats.values()), default=math.nan)
+        cells = []
+        for method in methods:
+            if method not in stats:
+                cells.append("–")
+                continue
+            mean, ci = stats[method]
+            cell = f"{mean:.{digits}f}" + (f" ± {ci:.{digits}f}" if math.isfinite(ci) else "")
+            cells.append(f"**{cell}**" if mean == best and len(stats) > 1 else cell)
+        rows.append([task_label(task), *cells])
+    counts = sorted({len(v) for v in scores.values() if len(v)})
+    n = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}–{counts[-1]}"
+    note = (
+        f"Mean ± {confidence:.0%} CI of the mean over seeds (Student t, n−1 dof); "
+        f"n = {n} seeds per cell."
+    )
+    return _markdown(["Task", *map(method_label, methods)], rows) + "\n" + note + "\n"
+
+
+def performance_kept_table(
+    results: Sequence[EpisodeResult], perturbation: str, *, pooled: bool = False
+) -> str:
+    """Markdown: one row per level of ``perturbation``, one column per method, in percent.
+
+    Raises:
+        ValueError: If the results hold no rows of that perturbation.
+    """
+    if perturbation not in PAPER_GRIDS:
+        raise ValueError(f"unknown perturbation {perturbation!r}; known: {', '.join(PAPER_GRIDS)}")
+    table = performance_kept(results, pooled=pooled).get(perturbation, {})
+    if not table:
+        raise ValueError(f"no {perturbation!r} rows with an unperturbed baseline in the results")
+    methods = order_methods(table)
+    levels = sorted({level for per in table.values() for level in per})
+    title, symbol = KEPT_TITLES[perturbation]
+    rows = []
+    for level in levels:
+        values = {m: table[m][level] for m in methods if level in table[m]}
+        best = max(values.values())
+        cells = []
+        for method in methods:
+            if method not in values:
+                cells.append("–")
+            else:
+                cell = f"{values[method]:.1f}"
+                cells.append(f"**{cell}**" if values[method] == best and len(values) > 1 else cell)
+        rows.append([f"{symbol}={level:.2f}", *cells])
+    return _markdown([title, *map(method_label, methods)], rows)
+
+
+def compression_table(results: Sequence[CompressionResult], confidence: float = CONFIDENCE) -> str:
+    """Markdown: normalized compressed size (mean ± CI) per task and averaged, plus raw bytes."""
+    summary = summarize_compression(results, confidence)
+    tasks = order_tasks(t for t in summary if t != "all")
+    methods = order_methods({m for per in summary.values() for m in per})
+    raw: dict[tuple[str, str], list[float]] = defaultdict(list)
+    for size in normalized_sizes(results):
+        raw[(size.task, size.method)].append(size.compressed_bytes)
+    rows = []
+    for task in [*tasks, "all"]:
+        stats = summary[task]
+        best = min(s[0] for s in stats.values())
+        cells = []
+        for method in methods:
+            if method not in stats:
+                cells.append("–")
+                continue
+            mean, ci = stats[method]
+            cell = f"{mean:.2f}" + (f" ± {ci:.2f}" if math.isfinite(ci) else "")
+            if task != "all":
+                cell += f" ({np.mean(raw[(task, method)]):.0f} B)"
+            cells.append(f"**{cell}**" if mean == best and len(stats) > 1 else cell)
+        rows.append(["All tasks" if task == "all" else task_label(task), *cells])
+    algorithm = results[0].algorithm
+    note = (
+        f"Compressed size ({algorithm}) of one episode's state-action trajectory rounded to "
+        f"{results[0].decimals} decimal(s), divided per task by the largest method; mean ± "
+        f"{confidence:.0%} CI over seeds (All tasks: over tasks and seeds); in brackets the mean "
+        "size in bytes. Lower is more compressible."
+    )
+    return _markdown(["Task", *map(method_label, methods)], rows) + "\n" + note + "\n"
+
+
+def write_tables(
+    output: str | os.PathLike[str] = "tables.md",
+    *,
+    robustness: str | os.PathLike[str] | None = None,
+    runs: str | os.PathLike[str] | Sequence[str | os.PathLike[str]] | None = None,
+    compression: str | os.PathLike[str] | None = None,
+    pooled: bool = False,
+    confidence: float = CONFIDENCE,
+) -> Path:
+    """Write every table the inputs allow into one Markdown file.
+
+    Args:
+        output: The Markdown file.
+        robustness: A robustness CSV: performance-kept tables (and scores, without ``runs``).
+        runs: Run folders: scores from their final evaluations.
+        compression: A compression CSV: the compressibility table.
+        pooled: Performance kept as a ratio of returns pooled over tasks (default: the average
+            over tasks of per-task ratios).
+        confidence: Level of the intervals.
+
+    Raises:
+        ValueError: If no input is given.
+        FileNotFoundError: If an input does not exist.
+    """
+    if robustness is None and runs is None and compression is None:
+        raise ValueError("give at least one of robustness, runs, compression")
+    sections = ["# Results\n"]
+    results = read_results(robustness) if robustness is not None else None
+    if runs is not None:
+        sections += [
+            "## Scores (final evaluation return)\n",
+            scores_table(scores_from_runs(runs), confidence),
+        ]
+    elif results is not None:
+        scores = scores_from_robustness(results)
+        if scores:
+            sections += [
+                "## Scores (unperturbed return, robustness evaluation)\n",
+                scores_table(scores, confidence),
+            ]
+    if results is not None:
+        kept = performance_kept(results, pooled=pooled)
+        how = "pooled over tasks" if pooled else "averaged over tasks"
+        for pert in (p for p in PAPER_GRIDS if kept.get(p)):
+            sections += [
+                f"## Performance kept under {SECTION_TITLES[pert]} (% of unperturbed, {how})\n",
+                performance_kept_table(results, pert, pooled=pooled),
+            ]
+    if compression is not None:
+        sections += [
+            "## Trajectory compressibility\n",
+            compression_table(read_compression(compression), confidence),
+        ]
+    path = Path(output)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(sections))
+    return path

@@ -1,0 +1,490 @@
+"""The ``terl`` command: robustness sweeps, compressibility, plots, tables and videos of runs.
+
+Every subcommand is a thin layer over :mod:`terl_wrappers.analysis`; ``terl <command> --help``
+says what it reads and writes. A *run* is a folder written by a training script
+(``runs/<task>__<script>__seed<seed>/`` with ``model.pt``, ``eval_trajectories.npz``,
+``summary.json`` and TensorBoard logs); wherever runs are expected, a folder above run folders
+(``runs/``) stands for every run below it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+#: Exit status for bad inputs (missing files, bad values), as argparse uses for bad arguments.
+EXIT_USAGE = 2
+
+_RUNS_HELP = (
+    "run folders, files in them, or folders above run folders (searched recursively), "
+    "e.g. runs/ or runs/walker-walk__sac_terl__seed1"
+)
+
+
+def _formatter(prog: str) -> argparse.HelpFormatter:
+    return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32, width=100)
+
+
+def _count(rows: Sequence[Any]) -> str:
+    runs = len({r.run for r in rows})
+    return f"{len(rows)} episode{'s' * (len(rows) != 1)} of {runs} run{'s' * (runs != 1)}"
+
+
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
+    from terl_wrappers.analysis.robustness import (
+        ACTION_NOISE_SIGMAS,
+        MASS_SCALES,
+        OBSERVATION_NOISE_SIGMAS,
+        PAPER_EPISODES,
+    )
+
+    p = sub.add_parser(
+        "evaluate",
+        help="zero-shot robustness of trained policies under mass change and noise",
+        formatter_class=_formatter,
+        description=(
+            "Evaluate each run's model.pt (deterministic actions) without perturbation and under\n"
+            "every level of the chosen perturbations, --episodes episodes per level, and append\n"
+            "one row per episode to a CSV:\n\n"
+            "  run,task,method,seed,perturbation,level,episode,return,length\n\n"
+            "perturbation is none (level 0.0), mass (level = mass scale), action_noise or\n"
+            "obs_noise (level = sigma). Finished (run, perturbation, level) blocks are written\n"
+            "as they complete: rerunning the same command after an interruption skips them.\n"
+            "Episode i of every block is reset with seed --seed + i."
+        ),
+        epilog=(
+            "examples:\n"
+            "  terl evaluate runs/ -o results/robustness.csv             # the paper's protocol\n"
+            "  terl evaluate runs/ --perturbations mass --mass-scales 0.5 2 --episodes 5\n"
+            "next: terl tables --robustness results/robustness.csv; "
+            "terl plot robustness results/robustness.csv"
+        ),
+    )
+    p.add_argument("runs", nargs="+", help=_RUNS_HELP + " (each needs model.pt)")
+    p.add_argument(
+        "-o", "--output", default="robustness.csv", help="the CSV (default: %(default)s)"
+    )
+    p.add_argument(
+        "--perturbations",
+        nargs="+",
+        choices=("mass", "action_noise", "obs_noise"),
+        default=["mass", "action_noise", "obs_noise"],
+        metavar="NAME",
+        help="mass, action_noise and/or obs_noise (default: all three)",
+    )
+    fmt = " ".join(f"{v:g}" for v in MASS_SCALES)
+    p.add_argument(
+        "--mass-scales", nargs="+", type=float, metavar="S", help=f"mass scales (paper: {fmt})"
+    )
+    fmt = " ".join(f"{v:g}" for v in ACTION_NOISE_SIGMAS)
+    p.add_argument(
+        "--action-sigmas",
+        nargs="+",
+        type=float,
+        metavar="SIGMA",
+        help=f"action-noise sigmas, relative to half the action range (paper: {fmt})",
+    )
+    fmt = " ".join(f"{v:g}" for v in OBSERVATION_NOISE_SIGMAS)
+    p.add_argument(
+        "--obs-sigmas",
+        nargs="+",
+        type=float,
+        metavar="SIGMA",
+        help=f"observation-noise sigmas (paper: {fmt})",
+    )
+    p.add_argument(
+        "--episodes", type=int, default=PAPER_EPISODES, help="episodes per level (default: 30)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="reset seed of episode 0 (default: 0)")
+    p.add_argument("--max-episode-steps", type=int, help="shorter episodes, for quick checks")
+    p.add_argument("--env-id", help="evaluate on this task instead of each policy's own")
+    p.add_argument("--no-baseline", action="store_true", help="skip the unperturbed episodes")
+    p.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument(
+        "--torch-threads",
+        type=int,
+        default=1,
+        help="torch CPU threads (default: 1, fastest for one observation at a time)",
+    )
+    p.set_defaults(handler=_evaluate)
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from terl_wrappers.analysis.robustness import PAPER_GRIDS, evaluate_robustness, read_results
+
+    custom = {
+        "mass": args.mass_scales,
+        "action_noise": args.action_sigmas,
+        "obs_noise": args.obs_sigmas,
+    }
+    grids = {name: custom[name] or PAPER_GRIDS[name] for name in args.perturbations}
+    path = evaluate_robustness(
+        args.runs,
+        grids,
+        episodes=args.episodes,
+        output=args.output,
+        seed=args.seed,
+        max_episode_steps=args.max_episode_steps,
+        env_id=args.env_id,
+        baseline=not args.no_baseline,
+        deterministic=not args.stochastic,
+        progress=not args.no_progress,
+        threads=args.torch_threads,
+    )
+    rows = read_results(path)
+    print(f"{path}: {_count(rows)}")
+    return 0
+
+
+def _add_compress(sub: argparse._SubParsersAction) -> None:
+    from terl_wrappers.analysis.compression import COMPRESSORS
+
+    p = sub.add_parser(
+        "compress",
+        help="compressibility of state-action trajectories (the paper's bzip2 measure)",
+        formatter_class=_formatter,
+        description=(
+            "Round each episode's state-action trajectory to --decimals, save it as .npy bytes,\n"
+            "compress it, and write one row per episode to a CSV:\n\n"
+            "  run,task,method,seed,episode,length,raw_bytes,compressed_bytes,algorithm,"
+            "decimals\n\n"
+            "Trajectories come from each run's eval_trajectories.npz, or, with\n"
+            "--rollout-episodes N, from N fresh episodes of its model.pt (the paper: 30).\n"
+            "Prints the sizes normalized per task by the largest method (lower = simpler)."
+        ),
+        epilog=(
+            "examples:\n"
+            "  terl compress runs/ -o results/compression.csv\n"
+            "  terl compress runs/ --rollout-episodes 30 --algorithm lz4\n"
+            "next: terl plot compression results/compression.csv"
+        ),
+    )
+    p.add_argument("runs", nargs="+", help=_RUNS_HELP)
+    p.add_argument(
+        "-o", "--output", default="compression.csv", help="the CSV (default: %(default)s)"
+    )
+    p.add_argument(
+        "--algorithm",
+        choices=tuple(COMPRESSORS),
+        default="bzip2",
+        help="compressor (default: bzip2; lz4 needs the lz4 package)",
+    )
+    p.add_argument("--decimals", type=int, default=1, help="rounding (default: 1)")
+    p.add_argument("--rollout-episodes", type=int, help="roll model.pt out instead of reading npz")
+    p.add_argument("--seed", type=int, default=0, help="reset seed of the first rollout episode")
+    p.add_argument("--max-episode-steps", type=int, help="shorter rollout episodes")
+    p.set_defaults(handler=_compress)
+
+
+def _compress(args: argparse.Namespace) -> int:
+    from terl_wrappers.analysis.compression import measure_compressibility, read_compression
+    from terl_wrappers.analysis.tables import compression_table
+
+    path = measure_compressibility(
+        args.runs,
+        args.output,
+        algorithm=args.algorithm,
+        decimals=args.decimals,
+        rollout_episodes=args.rollout_episodes,
+        seed=args.seed,
+        max_episode_steps=args.max_episode_steps,
+    )
+    rows = read_compression(path)
+    print(f"{path}: {_count(rows)}\n")
+    print(compression_table(rows))
+    return 0
+
+
+def _add_plot(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "plot",
+        help="figures: learning curves, robustness, action trajectories, compression",
+        formatter_class=_formatter,
+        description=(
+            "Draw one of the paper's figures. Each writes -o/--output with every suffix of\n"
+            "--formats (default: .png and .svg) and prints the paths."
+        ),
+        epilog=(
+            "examples:\n"
+            "  terl plot learning runs/ -o figures/learning_curves\n"
+            "  terl plot robustness results/robustness.csv -o figures/robustness\n"
+            "  terl plot actions runs/walker-walk__* -o figures/actions_walker --steps 200\n"
+            "  terl plot compression results/compression.csv -o figures/compression"
+        ),
+    )
+    kinds = p.add_subparsers(dest="kind", required=True, metavar="FIGURE")
+
+    def common(q: argparse.ArgumentParser, default: str) -> None:
+        q.add_argument(
+            "-o", "--output", default=default, help="figure path, suffix optional (%(default)s)"
+        )
+        q.add_argument(
+            "--formats", nargs="+", default=["png", "svg"], help="file formats (png svg)"
+        )
+
+    q = kinds.add_parser(
+        "learning",
+        help="evaluation return vs steps from TensorBoard logs, mean and 90%% CI over seeds",
+        formatter_class=_formatter,
+        description="One panel per task, one line per method, shaded 90% CI over seeds (t).",
+    )
+    q.add_argument("runs", nargs="+", help=_RUNS_HELP + " (each needs TensorBoard events)")
+    q.add_argument("--tag", default="eval/return", help="scalar to plot (default: %(default)s)")
+    common(q, "learning_curves")
+    q.set_defaults(handler=_plot_learning)
+
+    q = kinds.add_parser(
+        "robustness",
+        help="normalized return vs perturbation level, averaged over tasks (paper's figure)",
+        formatter_class=_formatter,
+        description=(
+            "Per task, returns are divided by the best method's unperturbed mean; points are\n"
+            "averages over seeds and tasks with 90% CIs. Input: a CSV of terl evaluate."
+        ),
+    )
+    q.add_argument("results", help="robustness CSV written by terl evaluate")
+    common(q, "robustness")
+    q.set_defaults(handler=_plot_robustness)
+
+    q = kinds.add_parser(
+        "actions",
+        help="action trajectories of each method side by side (one task)",
+        formatter_class=_formatter,
+        description=(
+            "Columns: methods (lowest seed of each); rows: action dimensions; from each run's\n"
+            "eval_trajectories.npz."
+        ),
+    )
+    q.add_argument("runs", nargs="+", help=_RUNS_HELP + " (one task; each needs the npz)")
+    q.add_argument("--dims", nargs="+", type=int, help="action dimensions (default: 0 1 2)")
+    q.add_argument("--steps", type=int, default=250, help="steps shown (default: %(default)s)")
+    q.add_argument("--episode", type=int, default=0, help="evaluation episode (default: 0)")
+    common(q, "action_trajectories")
+    q.set_defaults(handler=_plot_actions)
+
+    q = kinds.add_parser(
+        "compression",
+        help="normalized compressed trajectory size per method (bars)",
+        formatter_class=_formatter,
+        description="Per task and averaged over tasks. Input: a CSV of terl compress.",
+    )
+    q.add_argument("results", help="compression CSV written by terl compress")
+    common(q, "compression")
+    q.set_defaults(handler=_plot_compression)
+
+
+def _print_paths(paths: Sequence[Path]) -> int:
+    for path in paths:
+        print(path)
+    return 0
+
+
+def _plot_learning(args: argparse.Namespace) -> int:
+    from terl_wrappers.analysis.plots import plot_learning_curves
+
+    return _print_paths(
+        plot_learning_curves(args.runs, args.output, tag=args.tag, formats=args.formats)
+    )
+
+
+def _plot_robustness(args: argparse.Namespace) -> int:
+    from terl_wrappers.analysis.plots import plot_robustness
+
+    return _print_paths(plot_robustness(args.results, args.output, formats=args.formats))
+
+
+def _plot_actions(args: argparse.Namespace) -> int:
+    from terl_wrappers.analysis.plots import plot_action_trajectories
+
+    paths = plot_action_trajectories(
+        args.runs,
+        args.output,
+        dims=args.dims,
+        steps=args.steps,
+        episode=args.episode,
+        formats=args.formats,
+    )
+    return _print_paths(paths)
+
+
+def _plot_compression(args: argparse.Namespace) -> int:
+    from terl_wrappers.analysis.plots import plot_compression
+
+    return _print_paths(plot_compression(args.results, args.output, formats=args.formats))
+
+
+def _add_tables(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "tables",
+        help="Markdown tables: scores, performance kept, compressibility",
+        formatter_class=_formatter,
+        description=(
+            "Write every table the inputs allow into one Markdown file:\n"
+            "  --runs         scores: final evaluation return (summary.json), mean ± 90% CI\n"
+            "                 over seeds (Student t), best per task in bold;\n"
+            "  --robustness   performance kept under mass change, action noise and observation\n"
+            "                 noise, in % of the unperturbed return (and scores, without --runs);\n"
+            "  --compression  normalized compressed trajectory size per task and on average."
+        ),
+        epilog=(
+            "example:\n  terl tables --runs runs/ --robustness results/robustness.csv "
+            "--compression results/compression.csv -o results/tables.md"
+        ),
+    )
+    p.add_argument("--runs", nargs="+", help=_RUNS_HELP + " (each needs summary.json)")
+    p.add_argument("--robustness", help="robustness CSV written by terl evaluate")
+    p.add_argument("--compression", help="compression CSV written by terl compress")
+    p.add_argument("-o", "--output", default="tables.md", help="Markdown file (%(default)s)")
+    p.add_argument(
+        "--pooled",
+        action="store_true",
+        help="performance kept as a ratio of returns pooled over tasks (default: mean of ratios)",
+    )
+    p.add_argument("--print", action="store_true", help="also print the tables")
+    p.set_defaults(handler=_tables)
+
+
+def _tables(args: argparse.Namespace) -> int:
+    from terl_wrappers.analysis.tables import write_tables
+
+    if args.runs is None and args.robustness is None and args.compression is None:
+        raise ValueError("give at least one of --runs, --robustness, --compression")
+    path = write_tables(
+        args.output,
+        robustness=args.robustness,
+        runs=args.runs,
+        compression=args.compression,
+        pooled=args.pooled,
+    )
+    if args.print:
+        print(path.read_text())
+    print(path)
+    return 0
+
+
+def _add_video(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "video",
+        help="gait videos (MP4/GIF) and a filmstrip PNG of trained policies",
+        formatter_class=_formatter,
+        description=(
+            "Roll each run's model.pt out (deterministic actions) and render it offscreen.\n"
+            "-o ending in .mp4 or .gif writes that file (one run); otherwise -o is a folder\n"
+            "that receives <run>.<--format> for every run. --filmstrip PATH also writes one\n"
+            "image with a row of frames per run (the paper's gait comparison)."
+        ),
+        epilog=(
+            "examples:\n"
+            "  terl video runs/walker-walk__sac_terl__seed1 -o figures/terl_walker.mp4\n"
+            "  terl video runs/walker-walk__*__seed1 -o videos/ --format gif "
+            "--filmstrip figures/gaits.png"
+        ),
+    )
+    p.add_argument("runs", nargs="+", help=_RUNS_HELP + " (each needs model.pt)")
+    p.add_argument("-o", "--output", default="videos", help="video file or folder (%(default)s)")
+    p.add_argument("--format", choices=("mp4", "gif"), default="mp4", help="when -o is a folder")
+    p.add_argument("--steps", type=int, default=500, help="env steps (default: %(default)s)")
+    p.add_argument("--every", type=int, help="steps per frame (default: real time at ~30 fps)")
+    p.add_argument("--width", type=int, default=480, help="pixels (default: %(default)s)")
+    p.add_argument("--height", type=int, default=360, help="pixels (default: %(default)s)")
+    p.add_argument("--camera-id", type=int, help="camera (default: 0 on dm_control)")
+    p.add_argument("--seed", type=int, default=0, help="reset seed (default: 0)")
+    p.add_argument("--env-id", help="render on this task instead of the policy's own")
+    p.add_argument("--no-video", action="store_true", help="only the filmstrip")
+    p.add_argument("--filmstrip", help="also write a filmstrip image here (.png)")
+    p.add_argument("--frames", type=int, default=8, help="filmstrip frames per run (8)")
+    p.add_argument("--frame-every", type=int, default=5, help="filmstrip steps between frames (5)")
+    p.add_argument("--start", type=int, default=100, help="filmstrip first step (100)")
+    p.set_defaults(handler=_video)
+
+
+def _video(args: argparse.Namespace) -> int:
+    from terl_wrappers.analysis.runs import POLICY_FILE, find_runs
+    from terl_wrappers.analysis.video import filmstrip, render_rollout, save_video
+
+    if args.no_video and args.filmstrip is None:
+        raise ValueError("--no-video without --filmstrip writes nothing")
+    runs = find_runs(args.runs, needs=POLICY_FILE)
+    if not args.no_video:
+        output = Path(args.output)
+        single = output.suffix.lower() in (".mp4", ".gif")
+        if single and len(runs) > 1:
+            raise ValueError(f"-o {output} names one video, but there are {len(runs)} runs")
+        for run in runs:
+            rollout = render_rollout(
+                run,
+                steps=args.steps,
+                every=args.every,
+                width=args.width,
+                height=args.height,
+                camera_id=args.camera_id,
+                seed=args.seed,
+                env_id=args.env_id,
+            )
+            path = output if single else output / f"{run.run}.{args.format}"
+            save_video(rollout.frames, path, rollout.fps)
+            print(f"{path}: {len(rollout.frames)} frames at {rollout.fps:.1f} fps")
+    if args.filmstrip is not None:
+        path = filmstrip(
+            [run.policy_path for run in runs],
+            args.filmstrip,
+            frames=args.frames,
+            every=args.frame_every,
+            start=args.start,
+            camera_id=args.camera_id,
+            seed=args.seed,
+        )
+        print(path)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``terl`` argument parser (every subcommand)."""
+    parser = argparse.ArgumentParser(
+        prog="terl",
+        formatter_class=_formatter,
+        description="Robustness sweeps, compressibility, plots, tables and videos of trained runs."
+        "\n\nA run is a folder a training script wrote (runs/<task>__<script>__seed<seed>/);\n"
+        "a folder above run folders stands for all of them.",
+        epilog=(
+            "the whole chain on a folder of runs:\n"
+            "  terl evaluate runs/ -o results/robustness.csv\n"
+            "  terl compress runs/ -o results/compression.csv\n"
+            "  terl tables --runs runs/ --robustness results/robustness.csv "
+            "--compression results/compression.csv -o results/tables.md\n"
+            "  terl plot learning runs/ -o figures/learning_curves\n"
+            "  terl plot robustness results/robustness.csv -o figures/robustness\n"
+            "  terl video runs/walker-walk__sac_terl__seed1 -o figures/terl_walker.mp4\n"
+            "terl COMMAND --help explains each command's inputs and outputs."
+        ),
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_evaluate(sub)
+    _add_compress(sub)
+    _add_plot(sub)
+    _add_tables(sub)
+    _add_video(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``terl`` with ``argv`` (default: ``sys.argv[1:]``); returns the exit status.
+
+    Bad arguments exit through argparse (status 2); a missing file or folder, or a bad value
+    found later, prints ``terl <command>: error: ...`` and returns 2.
+    """
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.handler(args))
+    except (FileNotFoundError, ValueError) as err:
+        print(f"terl {args.command}: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

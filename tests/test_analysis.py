@@ -1,0 +1,514 @@
+"""Tests of the analysis tools: compression, robustness sweeps and aggregates, tables, plots."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torch.utils.tensorboard import SummaryWriter
+
+from terl_wrappers.analysis import compression, plots, robustness, tables
+from terl_wrappers.analysis.compression import CompressionResult
+from terl_wrappers.analysis.robustness import EpisodeResult
+from terl_wrappers.analysis.runs import RunInfo, find_runs, task_label, task_name, torch_threads
+from terl_wrappers.analysis.stats import average_ci, mean_ci
+from terl_wrappers.rl import Policy, SquashedGaussianActor, save_policy
+
+CHEETAH = "dm_control/cheetah-run-v0"
+
+# (task, method) -> per-seed mean return, by perturbation level. Each run's two episodes are its
+# mean -5 and +5. Chosen so that every aggregate below is a number worked out by hand.
+RETURNS = {
+    ("cheetah-run", "sac_terl"): {("none", 0.0): [800, 820], ("mass", 0.5): [400, 410]},
+    ("cheetah-run", "sac"): {("none", 0.0): [700, 720], ("mass", 0.5): [350, 360]},
+    ("walker-walk", "sac_terl"): {("none", 0.0): [900, 920], ("mass", 0.5): [450, 460]},
+    ("walker-walk", "sac"): {("none", 0.0): [950, 970], ("mass", 0.5): [380, 390]},
+}
+
+
+def _results() -> list[EpisodeResult]:
+    rows = []
+    for (task, method), by_level in RETURNS.items():
+        for (pert, level), means in by_level.items():
+            for seed, mean in enumerate(means, start=1):
+                for episode, delta in enumerate((-5.0, 5.0)):
+                    rows.append(
+                        EpisodeResult(
+                            f"{task}__{method}__seed{seed}",
+                            task,
+                            method,
+                            seed,
+                            pert,
+                            level,
+                            episode,
+                            mean + delta,
+                            1000,
+                        )
+                    )
+    return rows
+
+
+@pytest.fixture
+def results_csv(tmp_path: Path) -> Path:
+    """A robustness CSV written with the csv module, as another tool would write it."""
+    path = tmp_path / "robustness.csv"
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(robustness.COLUMNS)
+        for r in _results():
+            writer.writerow(
+                [
+                    r.run,
+                    r.task,
+                    r.method,
+                    r.seed,
+                    r.perturbation,
+                    r.level,
+                    r.episode,
+                    r.episode_return,
+                    r.length,
+                ]
+            )
+    return path
+
+
+def _compression_rows() -> list[CompressionResult]:
+    sizes = {  # (task, method) -> per-seed compressed bytes (two episodes: -10 and +10)
+        ("cheetah-run", "sac_terl"): [100, 120],
+        ("cheetah-run", "sac"): [200, 220],
+        ("walker-walk", "sac_terl"): [300, 300],
+        ("walker-walk", "sac"): [250, 270],
+    }
+    rows = []
+    for (task, method), values in sizes.items():
+        for seed, size in enumerate(values, start=1):
+            for episode, delta in enumerate((-10, 10)):
+                rows.append(
+                    CompressionResult(
+                        f"{task}__{method}__seed{seed}",
+                        task,
+                        method,
+                        seed,
+                        episode,
+                        1000,
+                        48128,
+                        size + delta,
+                        "bzip2",
+                        1,
+                    )
+                )
+    return rows
+
+
+def _save_tiny_policy(folder: Path, algorithm: str = "sac", seed: int = 1) -> Path:
+    torch.manual_seed(seed)
+    policy = Policy(SquashedGaussianActor(17, 6, hidden_dim=16)).eval()
+    folder.mkdir(parents=True, exist_ok=True)
+    return save_policy(folder / "model.pt", policy, algorithm=algorithm, env_id=CHEETAH)
+
+
+# -------------------------------------------------------------------------------- statistics
+def test_mean_ci_is_the_student_t_interval():
+    mean, half = mean_ci([1.0, 2.0, 3.0, 4.0])
+    assert mean == 2.5
+    assert half == pytest.approx(2.3533634 * np.std([1, 2, 3, 4], ddof=1) / 2)  # t(0.95, 3)
+    assert math.isnan(mean_ci([5.0])[1])
+    with pytest.raises(ValueError, match="at least one"):
+        mean_ci([])
+    with pytest.raises(ValueError, match="confidence"):
+        mean_ci([1.0, 2.0], confidence=1.5)
+
+
+def test_average_ci_weighs_tasks_equally_and_ignores_the_spread_between_them():
+    mean, half = average_ci([[0.0, 2.0], [10.0, 10.0, 10.0, 10.0]])
+    assert mean == 5.5  # (1 + 10) / 2, not the pooled mean
+    # Only the first group varies: sem = sqrt(2 / 2) / 2, dof = 1.
+    assert half == pytest.approx(6.3137515 * 0.5)
+    assert math.isnan(average_ci([[1.0], [2.0, 3.0]])[1])
+
+
+# -------------------------------------------------------------------------------- compression
+def test_periodic_trajectories_compress_better_than_noise_with_every_compressor():
+    t = np.arange(1000)
+    periodic = np.stack([np.sin(2 * np.pi * t / 25 + k) for k in range(8)], axis=1)
+    noise = np.random.default_rng(0).normal(size=(1000, 8))
+    for algorithm in compression.available_algorithms():
+        raw_p, periodic_size = compression.compressed_size(periodic, algorithm)
+        raw_n, noise_size = compression.compressed_size(noise, algorithm)
+        assert raw_p == raw_n == 128 + 1000 * 8 * 8  # the .npy header and float64 values
+        assert periodic_size < 0.5 * noise_size, algorithm
+
+
+def test_npy_bytes_round_to_one_decimal_before_saving():
+    a = np.array([[0.12, 0.96], [1.04, -0.31]], dtype=np.float32)
+    b = np.array([[0.09, 1.01], [0.99, -0.33]])
+    assert compression.npy_bytes(a) == compression.npy_bytes(b)
+    loaded = np.load(io.BytesIO(compression.npy_bytes(a)))
+    assert loaded.dtype == np.float64
+    assert np.array_equal(loaded, [[0.1, 1.0], [1.0, -0.3]])
+    assert compression.npy_bytes(a, decimals=2) != compression.npy_bytes(b, decimals=2)
+    with pytest.raises(ValueError, match="unknown algorithm"):
+        compression.compressed_size(a, "zip")
+
+
+def test_split_episodes_cuts_concatenated_evaluations():
+    states, actions = np.arange(10.0).reshape(5, 2), -np.arange(5.0).reshape(5, 1)
+    parts = compression.split_episodes(states, actions, np.array([2, 3]))
+    assert [p.shape for p in parts] == [(2, 3), (3, 3)]
+    assert np.array_equal(parts[1][0], [4.0, 5.0, -2.0])
+    with pytest.raises(ValueError, match="sum to 4"):
+        compression.split_episodes(states, actions, np.array([2, 2]))
+
+
+def test_sizes_are_normalized_by_the_largest_method_of_each_task():
+    sizes = {
+        (s.task, s.method, s.seed): s for s in compression.normalized_sizes(_compression_rows())
+    }
+    # cheetah: largest method mean = sac's 210; walker: terl's 300.
+    assert sizes[("cheetah-run", "sac_terl", 1)].normalized == pytest.approx(100 / 210)
+    assert sizes[("cheetah-run", "sac", 2)].normalized == pytest.approx(220 / 210)
+    assert sizes[("walker-walk", "sac_terl", 1)].normalized == pytest.approx(1.0)
+    assert sizes[("walker-walk", "sac", 1)].normalized == pytest.approx(250 / 300)
+    assert sizes[("walker-walk", "sac", 1)].compressed_bytes == 250.0
+    summary = compression.summarize_compression(_compression_rows())
+    assert summary["cheetah-run"]["sac_terl"][0] == pytest.approx(110 / 210)
+    assert summary["all"]["sac_terl"][0] == pytest.approx((110 / 210 + 1.0) / 2)
+    mixed = [
+        *_compression_rows(),
+        CompressionResult("x", "cheetah-run", "sac", 3, 0, 9, 9, 9, "zlib", 1),
+    ]
+    with pytest.raises(ValueError, match="mix"):
+        compression.normalized_sizes(mixed)
+
+
+def test_measure_compressibility_reads_run_folders(tmp_path):
+    t = np.arange(200)
+    for method, actions in (
+        ("sac_terl", np.stack([np.sin(t / 4.0)] * 6, axis=1)),
+        ("sac", np.random.default_rng(1).uniform(-1, 1, size=(200, 6))),
+    ):
+        folder = tmp_path / "runs" / f"cheetah-run__{method}__seed1"
+        folder.mkdir(parents=True)
+        states = np.stack([np.cos(t / 4.0)] * 17, axis=1)
+        np.savez(
+            folder / "eval_trajectories.npz",
+            states=states,
+            actions=actions,
+            lengths=np.array([100, 100]),
+            rewards=np.zeros(200),
+            returns=np.zeros(2),
+        )
+        (folder / "summary.json").write_text(
+            json.dumps({"algorithm": method, "env_id": CHEETAH, "seed": 1})
+        )
+    path = compression.measure_compressibility(tmp_path / "runs", tmp_path / "c.csv")
+    rows = compression.read_compression(path)
+    assert len(rows) == 4 and {r.length for r in rows} == {100}
+    size = {(r.method, r.episode): r.compressed_bytes for r in rows}
+    assert size[("sac_terl", 0)] < size[("sac", 0)] and size[("sac_terl", 1)] < size[("sac", 1)]
+    assert {r.raw_bytes for r in rows} == {128 + 100 * 23 * 8}
+    with pytest.raises(FileNotFoundError, match="expected a run folder"):
+        compression.measure_compressibility(tmp_path / "c.csv", tmp_path / "d.csv")
+    with pytest.raises(FileNotFoundError, match="no run folder"):
+        compression.measure_compressibility(
+            tmp_path / "runs", tmp_path / "d.csv", rollout_episodes=1
+        )
+
+
+def test_measure_compressibility_rolls_a_policy_out(tmp_path):
+    _save_tiny_policy(tmp_path / "cheetah-run__sac__seed1")
+    path = compression.measure_compressibility(
+        tmp_path, tmp_path / "c.csv", rollout_episodes=2, max_episode_steps=15, algorithm="zlib"
+    )
+    rows = compression.read_compression(path)
+    assert [(r.episode, r.length, r.algorithm) for r in rows] == [(0, 15, "zlib"), (1, 15, "zlib")]
+    assert rows[0].run == "cheetah-run__sac__seed1" and rows[0].seed == 1
+
+
+# ----------------------------------------------------------------------------------- run names
+def test_run_names_and_labels(tmp_path):
+    assert task_name("dm_control/quadruped-walk-v0") == "quadruped-walk"
+    assert task_label("quadruped-walk") == "Quadruped Walk"
+    folder = tmp_path / "walker-walk__sac_rpc__seed4"
+    folder.mkdir()
+    (folder / "events.out.tfevents.1.host").write_bytes(b"")
+    (run,) = find_runs(tmp_path, needs="events")
+    assert (run.task, run.method, run.seed, run.run) == ("walker-walk", "sac_rpc", 4, folder.name)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        find_runs(tmp_path / "missing", needs="model.pt")
+    other = tmp_path / "elsewhere" / folder.name
+    other.mkdir(parents=True)
+    (other / "events.out.tfevents.2.host").write_bytes(b"")
+    with pytest.raises(ValueError, match="unique"):
+        find_runs([folder, other], needs="events")
+
+
+# ------------------------------------------------------------------------ robustness aggregation
+def test_results_round_trip_and_perturbation_grids(results_csv):
+    rows = robustness.read_results(results_csv)
+    assert rows == _results()
+    assert robustness.PAPER_GRIDS == {
+        "mass": (0.5, 0.75, 1.25, 1.5),
+        "action_noise": (0.05, 0.1, 0.15, 0.2, 0.25, 0.3),
+        "obs_noise": (0.02, 0.04, 0.06, 0.08, 0.1),
+    }
+    assert robustness.resolve_perturbations(["mass"]) == {"mass": (0.5, 0.75, 1.25, 1.5)}
+    with pytest.raises(ValueError, match="unknown perturbation"):
+        robustness.resolve_perturbations(["gravity"])
+    with pytest.raises(ValueError, match="> 0"):
+        robustness.resolve_perturbations({"mass": [0.0]})
+    with pytest.raises(ValueError, match=">= 0"):
+        robustness.resolve_perturbations({"obs_noise": [-0.1]})
+
+
+def test_normalized_curves_follow_the_paper(results_csv):
+    curves = robustness.normalized_curves(robustness.read_results(results_csv))
+    assert set(curves) == {"mass"}
+    terl = {p.level: p for p in curves["mass"]["sac_terl"]}
+    sac = {p.level: p for p in curves["mass"]["sac"]}
+    # normalizers: cheetah 810 (TERL), walker 960 (SAC); identity point = the baseline.
+    assert terl[1.0].mean == pytest.approx((810 / 810 + 910 / 960) / 2)
+    assert terl[0.5].mean == pytest.approx((405 / 810 + 455 / 960) / 2)
+    assert sac[0.5].mean == pytest.approx((355 / 810 + 385 / 960) / 2)
+    assert terl[0.5].tasks == 2 and terl[0.5].ci > 0
+
+
+def test_performance_kept_averages_per_task_ratios(results_csv):
+    rows = robustness.read_results(results_csv)
+    kept = robustness.performance_kept(rows)["mass"]
+    assert kept["sac_terl"][0.5] == pytest.approx(50.0)
+    assert kept["sac"][0.5] == pytest.approx(100 * (355 / 710 + 385 / 960) / 2)
+    pooled = robustness.performance_kept(rows, pooled=True)["mass"]
+    assert pooled["sac"][0.5] == pytest.approx(100 * (355 + 385) / (710 + 960))
+
+
+def test_normalizing_needs_the_baseline(results_csv):
+    rows = [r for r in robustness.read_results(results_csv) if r.perturbation != "none"]
+    with pytest.raises(ValueError, match="no unperturbed rows"):
+        robustness.normalized_curves(rows)
+
+
+# --------------------------------------------------------------------------------------- tables
+def test_tables_from_results(results_csv, tmp_path):
+    rows = robustness.read_results(results_csv)
+    scores = tables.scores_table(tables.scores_from_robustness(rows))
+    assert "| Task | TERL | SAC |" in scores
+    assert "| Cheetah Run | **810 ± 63** | 710 ± 63 |" in scores
+    assert "| Walker Walk | 910 ± 63 | **960 ± 63** |" in scores
+    assert "Student t" in scores
+    kept = tables.performance_kept_table(rows, "mass")
+    assert "| s=0.50 | **50.0** | 45.1 |" in kept
+    with pytest.raises(ValueError, match="no 'obs_noise' rows"):
+        tables.performance_kept_table(rows, "obs_noise")
+    comp = tables.compression_table(_compression_rows())
+    assert "| All tasks | **0.76 ±" in comp and "(110 B)" in comp
+
+    run = tmp_path / "runs" / "cheetah-run__sac__seed1"
+    run.mkdir(parents=True)
+    (run / "summary.json").write_text(
+        json.dumps({"algorithm": "sac", "env_id": CHEETAH, "seed": 1, "eval_return_mean": 512.0})
+    )
+    comp_csv = tmp_path / "compression.csv"
+    comp_csv.write_text(
+        ",".join(compression.COLUMNS)
+        + "\n"
+        + "".join(",".join(r.to_row()) + "\n" for r in _compression_rows())
+    )
+    path = tables.write_tables(
+        tmp_path / "out" / "tables.md",
+        robustness=results_csv,
+        runs=tmp_path / "runs",
+        compression=comp_csv,
+    )
+    text = path.read_text()
+    assert "## Scores (final evaluation return)" in text and "| Cheetah Run | 512 |" in text
+    assert "## Performance kept under mass change" in text
+    assert "## Trajectory compressibility" in text
+    with pytest.raises(ValueError, match="at least one"):
+        tables.write_tables(tmp_path / "t.md")
+
+
+# ---------------------------------------------------------------------------------------- plots
+def _is_png(path: Path) -> bool:
+    return path.stat().st_size > 1000 and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _is_svg(path: Path) -> bool:
+    return path.stat().st_size > 1000 and "<svg" in path.read_text()[:1000]
+
+
+def _fake_logs(root: Path) -> None:
+    for task, scale in (("cheetah-run", 800.0), ("walker-walk", 900.0)):
+        for method, factor in (("sac_terl", 1.0), ("sac", 0.8)):
+            for seed in (1, 2):
+                writer = SummaryWriter(str(root / f"{task}__{method}__seed{seed}"))
+                steps = range(0, 5001, 1000) if seed == 1 else range(0, 5001, 500)
+                for step in steps:
+                    writer.add_scalar("eval/return", scale * factor * step / 5000 + seed, step)
+                writer.close()
+
+
+def test_learning_curves_average_seeds_on_a_common_grid(tmp_path):
+    _fake_logs(tmp_path)
+    curves = plots.learning_curves(find_runs(tmp_path, needs="events"))
+    steps, mean, ci, n = curves["cheetah-run"]["sac"]
+    assert n == 2 and steps[0] == 0 and steps[-1] == 5000 and len(steps) == 11
+    # Both seeds are linear in the step: the mean is the line with offset 1.5.
+    assert np.allclose(mean, 640.0 * steps / 5000 + 1.5)
+    assert np.allclose(ci, 6.3137515 * 0.5)  # seeds differ by 1: sem 0.5, t(0.95, 1)
+    paths = plots.plot_learning_curves(tmp_path, tmp_path / "fig" / "learning.png")
+    assert [p.name for p in paths] == ["learning.png", "learning.svg"]
+    assert _is_png(paths[0]) and _is_svg(paths[1])
+    with pytest.raises(ValueError, match="no run has the scalar"):
+        plots.plot_learning_curves(tmp_path, tmp_path / "x", tag="eval/missing")
+    writer = SummaryWriter(str(tmp_path / "cheetah-run__sac__seed3"))
+    writer.add_scalar("charts/SPS", 100.0, 1)
+    writer.close()
+    with pytest.warns(UserWarning, match=r"1 run\(s\) without the scalar 'eval/return'"):
+        curves = plots.learning_curves(find_runs(tmp_path, needs="events"))
+    assert curves["cheetah-run"]["sac"][3] == 2
+
+
+def test_robustness_and_compression_figures(results_csv, tmp_path):
+    paths = plots.plot_robustness(results_csv, tmp_path / "robustness")
+    assert _is_png(paths[0]) and _is_svg(paths[1])
+    paths = plots.plot_compression(_compression_rows(), tmp_path / "compression", formats=["png"])
+    assert len(paths) == 1 and _is_png(paths[0])
+
+
+def test_action_trajectory_figure(tmp_path):
+    t = np.arange(60)
+    for method in ("sac_terl", "sac"):
+        folder = tmp_path / f"cheetah-run__{method}__seed1"
+        folder.mkdir()
+        np.savez(
+            folder / "eval_trajectories.npz",
+            states=np.zeros((60, 17)),
+            actions=np.sin(np.outer(t, np.arange(1, 7)) / 9),
+            lengths=np.array([30, 30]),
+        )
+        (folder / "summary.json").write_text(
+            json.dumps({"algorithm": method, "env_id": CHEETAH, "seed": 1})
+        )
+    paths = plots.plot_action_trajectories(tmp_path, tmp_path / "actions", dims=[0, 5], steps=25)
+    assert _is_png(paths[0]) and _is_svg(paths[1])
+    with pytest.raises(ValueError, match="dims"):
+        plots.plot_action_trajectories(tmp_path, tmp_path / "actions", dims=[6])
+    with pytest.raises(ValueError, match="episode 2 out of range"):
+        plots.plot_action_trajectories(tmp_path, tmp_path / "actions", episode=2)
+
+
+# ----------------------------------------------------------------------- real robustness sweeps
+GRID = {"mass": [0.5], "action_noise": [0.2], "obs_noise": [0.05]}
+
+
+def test_evaluate_robustness_on_a_real_policy_and_resume(tmp_path, monkeypatch):
+    _save_tiny_policy(tmp_path / "runs" / "cheetah-run__sac__seed3", seed=3)
+    out = tmp_path / "results" / "robustness.csv"
+    path = robustness.evaluate_robustness(
+        tmp_path / "runs", GRID, episodes=2, output=out, max_episode_steps=10, progress=False
+    )
+    assert path == out
+    header = out.read_text().splitlines()[0]
+    assert header == "run,task,method,seed,perturbation,level,episode,return,length"
+    rows = robustness.read_results(out)
+    blocks = [(r.perturbation, r.level, r.episode) for r in rows]
+    assert blocks == [
+        ("none", 0.0, 0),
+        ("none", 0.0, 1),
+        ("mass", 0.5, 0),
+        ("mass", 0.5, 1),
+        ("action_noise", 0.2, 0),
+        ("action_noise", 0.2, 1),
+        ("obs_noise", 0.05, 0),
+        ("obs_noise", 0.05, 1),
+    ]
+    assert {(r.run, r.task, r.method, r.seed, r.length) for r in rows} == {
+        ("cheetah-run__sac__seed3", "cheetah-run", "sac", 3, 10)
+    }
+    returns = {(r.perturbation, r.episode): r.episode_return for r in rows}
+    assert all(math.isfinite(v) for v in returns.values())
+    assert returns[("mass", 0)] != returns[("none", 0)]
+    assert returns[("obs_noise", 0)] != returns[("none", 0)]
+
+    # Interrupted in the last block: one of its rows lost, a torn line left behind.
+    lines = out.read_text().splitlines(keepends=True)
+    out.write_text("".join(lines[:-1]) + "cheetah-run__sac__seed3,cheetah-run,sa")
+    with pytest.warns(UserWarning, match="incomplete last line"):
+        assert robustness.read_results(out) == rows[:-1]
+    calls = []
+    original = robustness.evaluate
+
+    def counting(*args, **kwargs):
+        calls.append(kwargs["seed"])
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(robustness, "evaluate", counting)
+    robustness.evaluate_robustness(
+        tmp_path / "runs", GRID, episodes=2, output=out, max_episode_steps=10, progress=False
+    )
+    assert calls == [0, 1]  # only the obs-noise block again
+    assert robustness.read_results(out) == rows  # reproducible: the same numbers again
+
+    calls.clear()
+    robustness.evaluate_robustness(
+        tmp_path / "runs", GRID, episodes=2, output=out, max_episode_steps=10, progress=False
+    )
+    assert calls == []
+
+    # More episodes for one perturbation: that block and the baseline are redone, others kept.
+    robustness.evaluate_robustness(
+        tmp_path / "runs",
+        {"mass": [0.5]},
+        episodes=3,
+        output=out,
+        max_episode_steps=10,
+        progress=False,
+    )
+    assert calls == [0, 1, 2, 0, 1, 2]
+    counts = {}
+    for r in robustness.read_results(out):
+        counts[r.perturbation] = counts.get(r.perturbation, 0) + 1
+    assert counts == {"none": 3, "mass": 3, "action_noise": 2, "obs_noise": 2}
+
+
+def test_evaluate_robustness_rejects_bad_inputs(tmp_path):
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        robustness.evaluate_robustness(tmp_path / "nothing", GRID, output=tmp_path / "r.csv")
+    with pytest.raises(FileNotFoundError, match=r"no run folder with model\.pt"):
+        robustness.evaluate_robustness(tmp_path, GRID, output=tmp_path / "r.csv")
+    _save_tiny_policy(tmp_path / "a" / "cheetah-run__sac__seed1")
+    with pytest.raises(ValueError, match="episodes"):
+        robustness.evaluate_robustness(tmp_path / "a", GRID, episodes=0)
+    other = tmp_path / "other.csv"
+    other.write_text("a,b\n1,2\n")
+    with pytest.raises(ValueError, match="not a robustness CSV"):
+        robustness.evaluate_robustness(tmp_path / "a", GRID, episodes=1, output=other)
+
+
+def test_run_info_from_a_renamed_policy_file(tmp_path):
+    path = _save_tiny_policy(tmp_path / "anywhere", algorithm="sac_terl")
+    renamed = path.with_name("best.pt")
+    path.rename(renamed)
+    (run,) = find_runs(renamed, needs="model.pt")
+    assert run == RunInfo(
+        "best", "cheetah-run", "sac_terl", None, CHEETAH, tmp_path / "anywhere", renamed
+    )
+    assert run.policy_path == renamed
+
+
+def test_torch_threads_are_set_for_rollouts_and_restored():
+    previous = torch.get_num_threads()
+    with torch_threads(1):
+        assert torch.get_num_threads() == 1
+    assert torch.get_num_threads() == previous
+    with torch_threads(None):
+        assert torch.get_num_threads() == previous
+    with pytest.raises(ValueError, match="positive"), torch_threads(0):
+        pass

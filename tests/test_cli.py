@@ -1,0 +1,254 @@
+"""End-to-end tests of the ``terl`` command on tiny run folders (real MuJoCo, real rendering)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from PIL import Image
+from torch.utils.tensorboard import SummaryWriter
+
+from terl_wrappers import make_env
+from terl_wrappers.analysis import read_compression, read_results
+from terl_wrappers.analysis.tables import scores_from_runs, scores_table
+from terl_wrappers.cli import main
+from terl_wrappers.rl import (
+    ActionScaler,
+    Policy,
+    SquashedGaussianActor,
+    evaluate,
+    save_policy,
+    write_summary,
+)
+
+CHEETAH = "dm_control/cheetah-run-v0"
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``runs/`` as the training scripts write it: 2 methods x 2 seeds of untrained policies."""
+    root = tmp_path_factory.mktemp("cli") / "runs"
+    env = make_env(CHEETAH, max_episode_steps=20)
+    scaler = ActionScaler(env.action_space)
+    for method in ("sac_terl", "sac"):
+        for seed in (1, 2):
+            torch.manual_seed(seed + 10 * (method == "sac"))
+            policy = Policy(SquashedGaussianActor(17, 6, hidden_dim=16)).eval()
+            folder = root / f"cheetah-run__{method}__seed{seed}"
+            save_policy(folder / "model.pt", policy, algorithm=method, env_id=CHEETAH)
+            result = evaluate(policy, env, scaler, 2, seed=0)
+            result.save(folder / "eval_trajectories.npz")
+            write_summary(
+                folder / "summary.json",
+                {
+                    "algorithm": method,
+                    "env_id": CHEETAH,
+                    "seed": seed,
+                    "eval_return_mean": result.mean_return,
+                },
+            )
+            writer = SummaryWriter(str(folder))
+            for step in range(0, 401, 100):
+                writer.add_scalar("eval/return", step / 10 + seed, step)
+            writer.close()
+    return root
+
+
+def _non_empty(path: Path) -> bool:
+    return path.is_file() and path.stat().st_size > 0
+
+
+def test_evaluate_tables_and_robustness_plot(runs, tmp_path, capsys):
+    out = tmp_path / "robustness.csv"
+    args = [
+        "evaluate",
+        str(runs),
+        "-o",
+        str(out),
+        "--perturbations",
+        "mass",
+        "obs_noise",
+        "--mass-scales",
+        "0.5",
+        "--obs-sigmas",
+        "0.1",
+        "--episodes",
+        "1",
+        "--max-episode-steps",
+        "8",
+        "--no-progress",
+    ]
+    assert main(args) == 0
+    rows = read_results(out)
+    assert len(rows) == 4 * 3
+    assert {(r.perturbation, r.level) for r in rows} == {
+        ("none", 0.0),
+        ("mass", 0.5),
+        ("obs_noise", 0.1),
+    }
+    assert f"{out}: 12 episodes of 4 runs" in capsys.readouterr().out
+    assert main(args) == 0  # resumed: nothing left to do
+    assert read_results(out) == rows
+
+    md = tmp_path / "tables.md"
+    assert main(["tables", "--robustness", str(out), "--runs", str(runs), "-o", str(md)]) == 0
+    text = md.read_text()
+    assert scores_table(scores_from_runs(runs)) in text  # the scores come from summary.json
+    assert "| Task | TERL | SAC |" in text and "Performance kept under mass change" in text
+    assert "Performance kept under observation noise" in text
+
+    assert main(["plot", "robustness", str(out), "-o", str(tmp_path / "fig" / "rob")]) == 0
+    printed = capsys.readouterr().out.split()
+    assert printed[-2:] == [str(tmp_path / "fig" / "rob.png"), str(tmp_path / "fig" / "rob.svg")]
+    assert all(_non_empty(Path(p)) for p in printed[-2:])
+
+
+def test_compress_and_compression_plot(runs, tmp_path, capsys):
+    out = tmp_path / "compression.csv"
+    assert main(["compress", str(runs), "-o", str(out)]) == 0
+    rows = read_compression(out)
+    assert len(rows) == 8 and {r.algorithm for r in rows} == {"bzip2"}
+    printed = capsys.readouterr().out
+    assert "| Cheetah Run |" in printed and "| All tasks |" in printed
+    assert (
+        main(
+            [
+                "compress",
+                str(runs / "cheetah-run__sac__seed1"),
+                "-o",
+                str(out),
+                "--algorithm",
+                "zlib",
+                "--rollout-episodes",
+                "1",
+                "--max-episode-steps",
+                "5",
+            ]
+        )
+        == 0
+    )
+    assert [(r.length, r.algorithm) for r in read_compression(out)] == [(5, "zlib")]
+    assert main(["compress", str(runs), "-o", str(out)]) == 0
+    fig = tmp_path / "compression"
+    assert main(["plot", "compression", str(out), "-o", str(fig), "--formats", "png"]) == 0
+    assert _non_empty(fig.with_suffix(".png")) and not fig.with_suffix(".svg").exists()
+
+
+def test_learning_and_action_plots(runs, tmp_path):
+    assert main(["plot", "learning", str(runs), "-o", str(tmp_path / "learning")]) == 0
+    assert _non_empty(tmp_path / "learning.png") and _non_empty(tmp_path / "learning.svg")
+    assert (
+        main(
+            [
+                "plot",
+                "actions",
+                str(runs),
+                "-o",
+                str(tmp_path / "actions"),
+                "--dims",
+                "0",
+                "3",
+                "--steps",
+                "15",
+            ]
+        )
+        == 0
+    )
+    assert _non_empty(tmp_path / "actions.png")
+
+
+def test_video_gif_and_filmstrip(runs, tmp_path, capsys):
+    run = runs / "cheetah-run__sac_terl__seed1"
+    video = tmp_path / "gait.mp4"
+    assert (
+        main(
+            [
+                "video",
+                str(run),
+                "-o",
+                str(video),
+                "--steps",
+                "12",
+                "--width",
+                "64",
+                "--height",
+                "48",
+            ]
+        )
+        == 0
+    )
+    assert _non_empty(video) and video.read_bytes()[4:8] == b"ftyp"  # an MP4 container
+    assert "gait.mp4: 5 frames at 33.3 fps" in capsys.readouterr().out  # cheetah dt = 0.01 s
+
+    folder = tmp_path / "videos"
+    strip = tmp_path / "strip.png"
+    assert (
+        main(
+            [
+                "video",
+                str(runs / "cheetah-run__sac__seed1"),
+                str(run),
+                "-o",
+                str(folder),
+                "--format",
+                "gif",
+                "--steps",
+                "6",
+                "--every",
+                "3",
+                "--width",
+                "48",
+                "--height",
+                "48",
+                "--filmstrip",
+                str(strip),
+                "--frames",
+                "3",
+                "--frame-every",
+                "2",
+                "--start",
+                "2",
+            ]
+        )
+        == 0
+    )
+    gifs = sorted(p.name for p in folder.iterdir())
+    assert gifs == ["cheetah-run__sac__seed1.gif", "cheetah-run__sac_terl__seed1.gif"]
+    assert all((folder / g).read_bytes()[:3] == b"GIF" for g in gifs)
+    with Image.open(folder / gifs[0]) as gif:  # 3 steps of 10 ms per frame: real time
+        assert gif.n_frames == 3 and gif.info["duration"] == 30
+    assert _non_empty(strip) and strip.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_errors_for_missing_inputs(runs, tmp_path, capsys):
+    assert main(["evaluate", str(tmp_path / "nothing"), "-o", str(tmp_path / "r.csv")]) == 2
+    assert "terl evaluate: error:" in capsys.readouterr().err
+    assert main(["plot", "robustness", str(tmp_path / "missing.csv")]) == 2
+    assert "robustness results not found" in capsys.readouterr().err
+    assert main(["tables", "-o", str(tmp_path / "t.md")]) == 2
+    assert "at least one of --runs" in capsys.readouterr().err
+    assert main(["video", str(runs), "-o", str(tmp_path / "one.mp4")]) == 2
+    assert "names one video, but there are 4 runs" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        main(["evaluate", str(runs), "--perturbations", "gravity"])
+    assert exit_info.value.code == 2
+
+
+def test_help_explains_every_command():
+    result = subprocess.run(
+        [sys.executable, "-m", "terl_wrappers.cli", "--help"],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
+    )
+    for command in ("evaluate", "compress", "plot", "tables", "video"):
+        assert command in result.stdout
+    assert "terl evaluate runs/ -o results/robustness.csv" in result.stdout
+    for command in (["evaluate"], ["compress"], ["plot", "learning"], ["tables"], ["video"]):
+        with pytest.raises(SystemExit) as exit_info:
+            main([*command, "--help"])
+        assert exit_info.value.code == 0
