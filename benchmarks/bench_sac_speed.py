@@ -2,19 +2,21 @@
 
 Measures env steps per second during the update phase (one env step and one gradient update of
 the critics per step, after ``learning_starts``) on dm_control/cheetah-run-v0, CPU, batch 256,
-for three contenders run as subprocesses with the same ``learning_starts`` and total steps:
+for these contenders, run as subprocesses with the same ``learning_starts`` and total steps:
 
   * CleanRL 1.2.0's ``sac_continuous_action.py``, downloaded from PyPI at run time (we may not
     commit it; the wheel is cached in ``benchmarks/.cache/``, the script's sha256 is checked) and
     patched in memory for Gymnasium 1.x and DMC's Dict observations by ``CLEANRL_PATCH``: exact
     string replacements, each required to match once; its update code is untouched;
-  * ``cleanrl_scripts/sac.py`` and ``cleanrl_scripts/sac_terl.py``, with their own defaults.
+  * ``cleanrl_scripts/sac.py`` and ``cleanrl_scripts/sac_terl.py``, with their own defaults
+    (float32 matmuls, as CleanRL), and again with ``--fast-matmul`` (bf16 products with float32
+    accumulation on CPUs with AMX).
 
 How: every contender writes the scalar ``charts/SPS`` to TensorBoard every 100 env steps
 (CleanRL's hard-coded interval; the project scripts get ``--log-every 100``), each at the end of
 the loop iteration, after that step's update. Its value is ignored (CleanRL's counts from the
 start, random phase included); only the events' ``wall_time`` is used. At TensorBoard step x both
-codes have done x - learning_starts updates, so one window of steps fits all three: from the
+codes have done x - learning_starts updates, so one window of steps fits them all: from the
 first log point after learning starts (the first updates, up to 100, are warm-up) to the last
 point CleanRL logs (the largest multiple of 100 below learning_starts + steps), and
 SPS = (end - start) / (wall_time[end] - wall_time[start]). No evaluation falls inside the window:
@@ -23,7 +25,7 @@ Runs are interleaved (A B C A B C ...) so that machine noise hits all alike; the
 median per contender and the ratios sac / CleanRL and sac_terl / CleanRL against their targets.
 Each keeps its own update schedule: CleanRL updates the actor twice every second step and the
 targets every step; the project scripts (the TERL paper's table) once and every second step.
-``--threads N`` sets OMP_NUM_THREADS and MKL_NUM_THREADS for all three (and the project scripts'
+``--threads N`` sets OMP_NUM_THREADS and MKL_NUM_THREADS for all of them (and the scripts'
 ``--torch-threads``); 0 leaves torch's default.
 
 Run, from the repository root (needs the ``sb3`` extra: CleanRL uses SB3's ReplayBuffer):
@@ -189,9 +191,10 @@ def contenders(cleanrl_script: Path, learning_starts: int, threads: int) -> list
         script = [sys.executable, str(cleanrl_script)]
         return [*script, *common, f"--total-timesteps={total}", "--cuda", "False"]
 
-    def project(name: str) -> Callable[[int], list[str]]:
+    def project(name: str, *extra: str) -> Callable[[int], list[str]]:
         script = [sys.executable, str(ROOT / "cleanrl_scripts" / f"{name}.py")]
-        flags = ["--eval-every", NEVER, "--eval-episodes", "1", "--checkpoint-every", NEVER]
+        flags = [*extra, "--eval-every", NEVER, "--eval-episodes", "1"]
+        flags += ["--checkpoint-every", NEVER]
         flags += ["--log-every", str(LOG_EVERY), "--output-dir", ".", "--run-name", "run"]
         flags += ["--no-progress", "--device", "cpu", "--torch-threads", str(threads)]
 
@@ -204,6 +207,8 @@ def contenders(cleanrl_script: Path, learning_starts: int, threads: int) -> list
         Contender("CleanRL sac_continuous_action.py", cleanrl, None),
         Contender("sac.py", project("sac"), 2.0),
         Contender("sac_terl.py", project("sac_terl"), 1.5),
+        Contender("sac.py --fast-matmul", project("sac", "--fast-matmul"), 2.0),
+        Contender("sac_terl.py --fast-matmul", project("sac_terl", "--fast-matmul"), 1.5),
     ]
 
 

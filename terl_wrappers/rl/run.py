@@ -48,7 +48,7 @@ class RunFolder:
 
 
 def setup_torch(args: SACArgs) -> torch.device:
-    """Seed torch, set its CPU threads, flush denormals; return the device to train on.
+    """Seed torch, set its CPU threads and matmul precision, flush denormals; return the device.
 
     ``--device auto`` picks CUDA when available. Denormal floats (tiny Adam moments and
     activations) make CPU arithmetic several times slower; flushing them to zero costs nothing
@@ -58,6 +58,9 @@ def setup_torch(args: SACArgs) -> torch.device:
     torch.set_flush_denormal(True)
     if args.torch_threads:
         torch.set_num_threads(args.torch_threads)
+    if args.fast_matmul:
+        torch.backends.mkldnn.matmul.fp32_precision = "bf16"
+        torch.backends.cuda.matmul.fp32_precision = "tf32"
     if args.device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     device = torch.device(args.device)
