@@ -10,7 +10,6 @@ pytorch_sac (two hidden layers of 256, orthogonal init, tanh-squashed Gaussian, 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -32,10 +31,8 @@ from terl_wrappers.rl import (
     episode_seed,
     evaluate,
     load_checkpoint,
-    rng_state,
     save_checkpoint,
     save_policy,
-    set_rng_state,
     setup_torch,
     soft_update,
     write_summary,
@@ -81,20 +78,20 @@ def main(args: Args) -> dict[str, float]:
     rb = ReplayBuffer(obs_dim, action_dim, args.buffer_size, device, seed=args.seed)
 
     # ---- resume: restore every piece of state; the run continues at an episode boundary.
+    stateful = {
+        "actor": actor,
+        "critic": critic,
+        "critic_target": critic_target,
+        "log_temperature": log_temperature,
+        "actor_optimizer": actor_optimizer,
+        "critic_optimizer": critic_optimizer,
+        "temperature_optimizer": temperature_optimizer,
+    }
     start_step, episode = 0, 0
     if args.resume:
-        ckpt = load_checkpoint(folder.checkpoint)
-        actor.load_state_dict(ckpt["actor"])
-        critic.load_state_dict(ckpt["critic"])
-        critic_target.load_state_dict(ckpt["critic_target"])
-        with torch.no_grad():
-            log_temperature.copy_(ckpt["log_temperature"])
-        actor_optimizer.load_state_dict(ckpt["actor_optimizer"])
-        critic_optimizer.load_state_dict(ckpt["critic_optimizer"])
-        temperature_optimizer.load_state_dict(ckpt["temperature_optimizer"])
-        rb.load_state_dict(ckpt["replay"])
-        set_rng_state(ckpt["rng"], np_rng)
-        start_step, episode = ckpt["step"], ckpt["episode"]
+        start_step, episode = load_checkpoint(
+            folder.checkpoint, stateful=stateful, replay=rb, np_rng=np_rng
+        )
     log = RunLogger(folder, args, start_step, resumed=args.resume)
 
     def update_critic(data: Batch) -> dict[str, torch.Tensor]:
@@ -138,20 +135,12 @@ def main(args: Args) -> dict[str, float]:
     def checkpoint(step: int) -> None:
         save_checkpoint(
             folder.checkpoint,
-            {
-                "step": step,
-                "episode": episode,
-                "args": dataclasses.asdict(args),
-                "actor": actor.state_dict(),
-                "critic": critic.state_dict(),
-                "critic_target": critic_target.state_dict(),
-                "log_temperature": log_temperature.detach(),
-                "actor_optimizer": actor_optimizer.state_dict(),
-                "critic_optimizer": critic_optimizer.state_dict(),
-                "temperature_optimizer": temperature_optimizer.state_dict(),
-                "replay": rb.state_dict(),
-                "rng": rng_state(np_rng),
-            },
+            step=step,
+            episode=episode,
+            args=args,
+            stateful=stateful,
+            replay=rb,
+            np_rng=np_rng,
         )
 
     # ---- the loop: act, store, update once per step after learning_starts.

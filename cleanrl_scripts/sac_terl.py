@@ -24,7 +24,6 @@ dual variable that holds a target number of bits per step, beyond the paper's gr
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -48,10 +47,8 @@ from terl_wrappers.rl import (
     episode_seed,
     evaluate,
     load_checkpoint,
-    rng_state,
     save_checkpoint,
     save_policy,
-    set_rng_state,
     setup_torch,
     soft_update,
     write_summary,
@@ -147,23 +144,23 @@ def main(args: Args) -> dict[str, float]:
     rb = ReplayBuffer(obs_dim, action_dim, args.buffer_size, device, seed=args.seed)
 
     # ---- resume: restore every piece of state; the run continues at an episode boundary.
+    stateful = {
+        "model": model,
+        "actor": actor,
+        "critic": critic,
+        "critic_target": critic_target,
+        "log_temperature": log_temperature,
+        "log_alpha": log_alpha,
+        "actor_optimizer": actor_optimizer,
+        "critic_optimizer": critic_optimizer,
+        "temperature_optimizer": temperature_optimizer,
+        "alpha_optimizer": alpha_optimizer,
+    }
     start_step, episode = 0, 0
     if args.resume:
-        ckpt = load_checkpoint(folder.checkpoint)
-        model.load_state_dict(ckpt["model"])
-        actor.load_state_dict(ckpt["actor"])
-        critic.load_state_dict(ckpt["critic"])
-        critic_target.load_state_dict(ckpt["critic_target"])
-        with torch.no_grad():
-            log_temperature.copy_(ckpt["log_temperature"])
-            log_alpha.copy_(ckpt["log_alpha"])
-        actor_optimizer.load_state_dict(ckpt["actor_optimizer"])
-        critic_optimizer.load_state_dict(ckpt["critic_optimizer"])
-        temperature_optimizer.load_state_dict(ckpt["temperature_optimizer"])
-        alpha_optimizer.load_state_dict(ckpt["alpha_optimizer"])
-        rb.load_state_dict(ckpt["replay"])
-        set_rng_state(ckpt["rng"], np_rng)
-        start_step, episode = ckpt["step"], ckpt["episode"]
+        start_step, episode = load_checkpoint(
+            folder.checkpoint, stateful=stateful, replay=rb, np_rng=np_rng
+        )
     log = RunLogger(folder, args, start_step, resumed=args.resume)
 
     def update(data: Batch, actor_step: bool) -> dict[str, torch.Tensor]:
@@ -239,23 +236,12 @@ def main(args: Args) -> dict[str, float]:
     def checkpoint(step: int) -> None:
         save_checkpoint(
             folder.checkpoint,
-            {
-                "step": step,
-                "episode": episode,
-                "args": dataclasses.asdict(args),
-                "model": model.state_dict(),
-                "actor": actor.state_dict(),
-                "critic": critic.state_dict(),
-                "critic_target": critic_target.state_dict(),
-                "log_temperature": log_temperature.detach(),
-                "log_alpha": log_alpha.detach(),
-                "actor_optimizer": actor_optimizer.state_dict(),
-                "critic_optimizer": critic_optimizer.state_dict(),
-                "temperature_optimizer": temperature_optimizer.state_dict(),
-                "alpha_optimizer": alpha_optimizer.state_dict(),
-                "replay": rb.state_dict(),
-                "rng": rng_state(np_rng),
-            },
+            step=step,
+            episode=episode,
+            args=args,
+            stateful=stateful,
+            replay=rb,
+            np_rng=np_rng,
         )
 
     # ---- the loop: act on z, store (with a_{t-1}), update once per step after learning_starts.

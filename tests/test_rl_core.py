@@ -147,3 +147,39 @@ def test_policy_file_round_trip_gives_identical_actions(tmp_path):
     with pytest.raises(ValueError, match="not a terl-wrappers policy file"):
         load_policy(tmp_path / "other.pt")
     assert math.isfinite(float(loaded.act(obs, deterministic=False)[0]))
+
+
+def test_run_checkpoint_round_trip_and_foreign_checkpoints(tmp_path):
+    import dataclasses
+
+    from terl_wrappers.rl import load_checkpoint, save_checkpoint
+
+    @dataclasses.dataclass
+    class Args:
+        seed: int = 0
+
+    net, log_t = torch.nn.Linear(2, 2), torch.tensor(0.5)
+    rb, rng = ReplayBuffer(obs_dim=2, action_dim=1, capacity=4), np.random.default_rng(0)
+    rng.random()
+    path = save_checkpoint(
+        tmp_path / "ckpt.pt", step=7, episode=2, args=Args(),
+        stateful={"net": net, "log_t": log_t}, replay=rb, np_rng=rng,
+    )  # fmt: skip
+    expected_draw = np.random.default_rng(0)
+    expected_draw.random()
+    other_net, other_t, other_rng = (
+        torch.nn.Linear(2, 2),
+        torch.tensor(0.0),
+        np.random.default_rng(9),
+    )
+    step, episode = load_checkpoint(
+        path, stateful={"net": other_net, "log_t": other_t}, replay=rb, np_rng=other_rng
+    )
+    assert (step, episode) == (7, 2) and other_t.item() == 0.5
+    torch.testing.assert_close(other_net.weight, net.weight)
+    assert other_rng.random() == expected_draw.random()
+    with pytest.raises(ValueError, match="another script"):
+        load_checkpoint(path, stateful={"critic": net}, replay=rb, np_rng=rng)
+    with pytest.raises(ValueError, match="not a terl-wrappers run checkpoint"):
+        torch.save({"x": 1}, tmp_path / "x.pt")
+        load_checkpoint(tmp_path / "x.pt", stateful={}, replay=rb, np_rng=rng)

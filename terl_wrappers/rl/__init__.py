@@ -9,10 +9,8 @@ from terl_wrappers.rl.common import (
     evaluate,
     load_checkpoint,
     load_policy,
-    rng_state,
     save_checkpoint,
     save_policy,
-    set_rng_state,
     write_summary,
 )
 from terl_wrappers.rl.networks import SquashedGaussianActor, TwinQ, soft_update
@@ -34,10 +32,8 @@ __all__ = [
     "evaluate",
     "load_checkpoint",
     "load_policy",
-    "rng_state",
     "save_checkpoint",
     "save_policy",
-    "set_rng_state",
     "setup_torch",
     "soft_update",
     "write_summary",

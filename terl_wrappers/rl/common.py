@@ -5,6 +5,7 @@ The algorithms themselves (losses, update order, the training loop) stay in each
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from dataclasses import dataclass
@@ -20,6 +21,7 @@ from torch import nn
 from terl_wrappers.entropy_model import EntropyModelConfig, mlp
 from terl_wrappers.io import atomic_torch_save, load_torch_file
 from terl_wrappers.rl.networks import SquashedGaussianActor
+from terl_wrappers.rl.replay import ReplayBuffer
 
 POLICY_FORMAT = "terl-wrappers/policy"
 CHECKPOINT_FORMAT = "terl-wrappers/run-checkpoint"
@@ -228,33 +230,91 @@ def evaluate(
     )
 
 
-def rng_state(np_rng: np.random.Generator) -> dict[str, Any]:
-    """The RNG states a resumed run needs: torch's global CPU (and CUDA) RNG and ``np_rng``."""
+def _rng_state(np_rng: np.random.Generator) -> dict[str, Any]:
     state: dict[str, Any] = {"torch": torch.get_rng_state(), "numpy": np_rng.bit_generator.state}
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
 
 
-def set_rng_state(state: dict[str, Any], np_rng: np.random.Generator) -> None:
-    """Restore what :func:`rng_state` returned."""
+def _set_rng_state(state: dict[str, Any], np_rng: np.random.Generator) -> None:
     torch.set_rng_state(state["torch"])
     np_rng.bit_generator.state = state["numpy"]
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-def save_checkpoint(path: str | os.PathLike[str], state: dict[str, Any]) -> Path:
-    """Write a run checkpoint atomically (``state`` holds networks, optimizers, replay, RNG)."""
-    return atomic_torch_save({"format": CHECKPOINT_FORMAT, **state}, path)
+def save_checkpoint(
+    path: str | os.PathLike[str],
+    *,
+    step: int,
+    episode: int,
+    args: Any,
+    stateful: dict[str, Any],
+    replay: ReplayBuffer,
+    np_rng: np.random.Generator,
+) -> Path:
+    """Write everything a resumed run needs, atomically.
+
+    Args:
+        path: The checkpoint file.
+        step: Env steps taken; the run resumes here.
+        episode: Index of the next training episode (its reset seed follows from it).
+        args: The run's arguments (a dataclass), kept for reference.
+        stateful: Named modules and optimizers (saved by ``state_dict()``) and tensors such as
+            ``log_temperature`` (saved as values).
+        replay: The replay buffer (its stored part and its sampler's RNG).
+        np_rng: The script's NumPy generator; the torch (and CUDA) RNG states are saved too.
+    """
+    state = {
+        name: obj.detach().clone() if isinstance(obj, torch.Tensor) else obj.state_dict()
+        for name, obj in stateful.items()
+    }
+    return atomic_torch_save(
+        {
+            "format": CHECKPOINT_FORMAT,
+            "step": step,
+            "episode": episode,
+            "args": dataclasses.asdict(args),
+            "state": state,
+            "replay": replay.state_dict(),
+            "rng": _rng_state(np_rng),
+        },
+        path,
+    )
 
 
-def load_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Read a run checkpoint written by :func:`save_checkpoint`."""
-    state = load_torch_file(path, what="run checkpoint")
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+def load_checkpoint(
+    path: str | os.PathLike[str],
+    *,
+    stateful: dict[str, Any],
+    replay: ReplayBuffer,
+    np_rng: np.random.Generator,
+) -> tuple[int, int]:
+    """Restore what :func:`save_checkpoint` wrote into the same objects.
+
+    Returns:
+        ``(step, episode)`` to continue from.
+
+    Raises:
+        FileNotFoundError: If the file does not exist.
+        ValueError: If it is not a run checkpoint, or lacks one of ``stateful``'s entries.
+    """
+    ckpt = load_torch_file(path, what="run checkpoint")
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path} is not a terl-wrappers run checkpoint")
-    return state
+    missing = sorted(set(stateful) - set(ckpt["state"]))
+    if missing:
+        raise ValueError(f"{path} was written by another script: it has no {missing}")
+    for name, obj in stateful.items():
+        if isinstance(obj, torch.Tensor):
+            with torch.no_grad():
+                obj.copy_(ckpt["state"][name])
+        else:
+            obj.load_state_dict(ckpt["state"][name])
+    replay.load_state_dict(ckpt["replay"])
+    _set_rng_state(ckpt["rng"], np_rng)
+    return int(ckpt["step"]), int(ckpt["episode"])
 
 
 def write_summary(path: str | os.PathLike[str], summary: dict[str, Any]) -> Path:
