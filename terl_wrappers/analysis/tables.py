@@ -17,7 +17,7 @@ import json
 import math
 import os
 from collections import defaultdict
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +69,25 @@ def _digits(values: Sequence[float]) -> int:
         return 0
     scale = max(finite)
     return 0 if scale >= 100 else 1 if scale >= 10 else 2
+
+
+def _cells(
+    methods: Sequence[str],
+    values: dict[str, float],
+    pick_best: Callable[[Iterable[float]], float],
+    render: Callable[[str], str],
+) -> list[str]:
+    """One table row's cells: ``render(method)``, the best value (if several) in bold, "–" if
+    a method has no value."""
+    best = pick_best(values.values()) if values else math.nan
+    cells = []
+    for method in methods:
+        if method not in values:
+            cells.append("–")
+            continue
+        cell = render(method)
+        cells.append(f"**{cell}**" if values[method] == best and len(values) > 1 else cell)
+    return cells
 
 
 def _markdown(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
@@ -126,16 +145,13 @@ def scores_table(scores: Scores, confidence: float = CONFIDENCE) -> str:
             m: mean_ci(scores[(task, m)], confidence) for m in methods if scores.get((task, m))
         }
         digits = _digits([s[0] for s in stats.values()])
-        best = max((s[0] for s in stats.values()), default=math.nan)
-        cells = []
-        for method in methods:
-            if method not in stats:
-                cells.append("–")
-                continue
+
+        def score(method: str, digits: int = digits, stats: dict = stats) -> str:
             mean, ci = stats[method]
-            cell = f"{mean:.{digits}f}" + (f" ± {ci:.{digits}f}" if math.isfinite(ci) else "")
-            cells.append(f"**{cell}**" if mean == best and len(stats) > 1 else cell)
-        rows.append([task_label(task), *cells])
+            return f"{mean:.{digits}f}" + (f" ± {ci:.{digits}f}" if math.isfinite(ci) else "")
+
+        means = {m: s[0] for m, s in stats.items()}
+        rows.append([task_label(task), *_cells(methods, means, max, score)])
     counts = sorted({len(v) for v in scores.values() if len(v)})
     n = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}–{counts[-1]}"
     note = (
@@ -164,14 +180,7 @@ def performance_kept_table(
     rows = []
     for level in levels:
         values = {m: table[m][level] for m in methods if level in table[m]}
-        best = max(values.values())
-        cells = []
-        for method in methods:
-            if method not in values:
-                cells.append("–")
-            else:
-                cell = f"{values[method]:.1f}"
-                cells.append(f"**{cell}**" if values[method] == best and len(values) > 1 else cell)
+        cells = _cells(methods, values, max, lambda m, v=values: f"{v[m]:.1f}")
         rows.append([f"{symbol}={level:.2f}", *cells])
     return _markdown([title, *map(method_label, methods)], rows)
 
@@ -187,17 +196,16 @@ def compression_table(results: Sequence[CompressionResult], confidence: float = 
     rows = []
     for task in [*tasks, "all"]:
         stats = summary[task]
-        best = min(s[0] for s in stats.values())
-        cells = []
-        for method in methods:
-            if method not in stats:
-                cells.append("–")
-                continue
+
+        def size(method: str, task: str = task, stats: dict = stats) -> str:
             mean, ci = stats[method]
             cell = f"{mean:.2f}" + (f" ± {ci:.2f}" if math.isfinite(ci) else "")
             if task != "all":
                 cell += f" ({np.mean(raw[(task, method)]):.0f} B)"
-            cells.append(f"**{cell}**" if mean == best and len(stats) > 1 else cell)
+            return cell
+
+        means = {m: s[0] for m, s in stats.items()}
+        cells = _cells(methods, means, min, size)
         rows.append(["All tasks" if task == "all" else task_label(task), *cells])
     algorithm = results[0].algorithm
     note = (
