@@ -17,25 +17,19 @@ import numpy as np
 import torch
 import tyro
 
-from terl_wrappers import make_env
 from terl_wrappers.rl import (
-    ActionScaler,
     Batch,
     Policy,
     ReplayBuffer,
     RunFolder,
-    RunLogger,
     SACArgs,
     SquashedGaussianActor,
     TwinQ,
-    episode_seed,
-    evaluate,
-    load_checkpoint,
-    save_checkpoint,
-    save_policy,
+    finish,
+    make_envs,
     setup_torch,
     soft_update,
-    write_summary,
+    train,
 )
 
 SCRIPT = "sac"
@@ -52,10 +46,7 @@ def main(args: Args) -> dict[str, float]:
     folder = RunFolder(args, SCRIPT)
     np_rng = np.random.default_rng(args.seed)
 
-    env_kwargs = {"max_episode_steps": args.max_episode_steps} if args.max_episode_steps else {}
-    env = make_env(args.env_id, **env_kwargs)
-    eval_env = make_env(args.env_id, **env_kwargs)
-    scaler = ActionScaler(env.action_space)
+    env, eval_env, scaler = make_envs(args)
     obs_dim, action_dim = env.observation_space.shape[0], scaler.dim
 
     # ---- networks: the actor sees the raw state; twin critics (one fused module) and targets.
@@ -77,7 +68,7 @@ def main(args: Args) -> dict[str, float]:
     temperature_optimizer = torch.optim.Adam([log_temperature], lr=args.temperature_lr)
     rb = ReplayBuffer(obs_dim, action_dim, args.buffer_size, device, seed=args.seed)
 
-    # ---- resume: restore every piece of state; the run continues at an episode boundary.
+    # ---- what a checkpoint holds (the replay buffer and the RNGs are added by the loop).
     stateful = {
         "actor": actor,
         "critic": critic,
@@ -87,12 +78,6 @@ def main(args: Args) -> dict[str, float]:
         "critic_optimizer": critic_optimizer,
         "temperature_optimizer": temperature_optimizer,
     }
-    start_step, episode = 0, 0
-    if args.resume:
-        start_step, episode = load_checkpoint(
-            folder.checkpoint, stateful=stateful, replay=rb, np_rng=np_rng
-        )
-    log = RunLogger(folder, args, start_step, resumed=args.resume)
 
     def update_critic(data: Batch) -> dict[str, torch.Tensor]:
         temperature = log_temperature.detach().exp()
@@ -132,82 +117,31 @@ def main(args: Args) -> dict[str, float]:
         stats["losses/temperature"] = log_temperature.detach().exp()
         return stats
 
-    def checkpoint(step: int) -> None:
-        save_checkpoint(
-            folder.checkpoint,
-            step=step,
-            episode=episode,
-            args=args,
-            stateful=stateful,
-            replay=rb,
-            np_rng=np_rng,
-        )
+    def update(global_step: int) -> dict[str, torch.Tensor]:
+        """One SAC step: the critic every step, actor and targets every 2 (the paper's table)."""
+        data = rb.sample(args.batch_size)
+        stats = update_critic(data)
+        if global_step % args.policy_frequency == 0:
+            stats.update(update_actor(data.obs))
+        if global_step % args.target_network_frequency == 0:
+            soft_update(critic_target, critic, args.tau)
+        return stats
 
-    # ---- the loop: act, store, update once per step after learning_starts.
-    obs, _ = env.reset(seed=episode_seed(args.seed, episode))
-    prev_action = np.zeros(action_dim, np.float32)
-    episode_return, episode_length = 0.0, 0
-    next_checkpoint = (start_step // args.checkpoint_every + 1) * args.checkpoint_every
-    stats: dict[str, torch.Tensor] = {}
-    for global_step in range(start_step, args.total_timesteps):
-        step = global_step + 1  # env steps taken, the x-axis of every log
-        if global_step < args.learning_starts:
-            action = np_rng.uniform(-1.0, 1.0, action_dim).astype(np.float32)
-        else:
-            action = policy.act(obs, deterministic=False)
-        next_obs, reward, terminated, truncated, _ = env.step(scaler.to_env(action))
-        rb.add(obs, action, reward, next_obs, terminated, prev_action)
-        obs, prev_action = next_obs, action
-        episode_return += float(reward)
-        episode_length += 1
-
-        if global_step >= args.learning_starts:
-            data = rb.sample(args.batch_size)
-            stats.update(update_critic(data))
-            if global_step % args.policy_frequency == 0:
-                stats.update(update_actor(data.obs))
-            if global_step % args.target_network_frequency == 0:
-                soft_update(critic_target, critic, args.tau)
-
-        if step % args.log_every == 0:
-            log.scalars(step, stats)
-            log.sps(step)
-        if step % args.eval_every == 0 or step == args.total_timesteps:
-            result = evaluate(policy, eval_env, scaler, args.eval_episodes, seed=10**6)
-            log.evaluation(step, result.returns)
-        log.progress.update(1)
-
-        if terminated or truncated:
-            log.episode(step, episode_return, episode_length)
-            episode += 1
-            obs, _ = env.reset(seed=episode_seed(args.seed, episode))
-            prev_action = np.zeros(action_dim, np.float32)
-            episode_return, episode_length = 0.0, 0
-            if step >= next_checkpoint and step < args.total_timesteps:
-                checkpoint(step)
-                next_checkpoint = (step // args.checkpoint_every + 1) * args.checkpoint_every
-
-    # ---- outputs: the policy, the final evaluation's trajectories and a summary.
-    save_policy(folder.model, policy, algorithm=SCRIPT, env_id=args.env_id)
-    result.save(folder.trajectories)
-    summary = {
-        "algorithm": SCRIPT,
-        "env_id": args.env_id,
-        "seed": args.seed,
-        "steps": args.total_timesteps,
-        "eval_return_mean": result.mean_return,
-        "eval_return_std": float(result.returns.std()),
-    }
-    write_summary(folder.summary, summary)
-    log.close()
-    print(
-        f"{SCRIPT} on {args.env_id}: final evaluation return {result.mean_return:.1f} "
-        f"+- {result.returns.std():.1f} over {args.eval_episodes} episodes\n"
-        f"  logs:         tensorboard --logdir {folder.path}\n"
-        f"  policy:       {folder.model}\n"
-        f"  trajectories: {folder.trajectories}"
+    # ---- the loop (act, store, update once per step after learning_starts, evaluate, checkpoint).
+    result, _ = train(
+        args,
+        folder=folder,
+        env=env,
+        eval_env=eval_env,
+        scaler=scaler,
+        policy=policy,
+        replay=rb,
+        stateful=stateful,
+        np_rng=np_rng,
+        update=update,
     )
-    return summary
+    # ---- outputs: the policy, the final evaluation's trajectories and a summary.
+    return finish(args, SCRIPT, folder=folder, policy=policy, result=result)
 
 
 if __name__ == "__main__":

@@ -32,26 +32,22 @@ import numpy as np
 import torch
 import tyro
 
-from terl_wrappers import EntropyModelConfig, TrajectoryEntropyModel, make_env, paper_alpha
+from terl_wrappers import EntropyModelConfig, TrajectoryEntropyModel, paper_alpha
 from terl_wrappers.entropy_model import LOG_2, trajectory_log_q
 from terl_wrappers.rl import (
-    ActionScaler,
     Batch,
+    EvalResult,
     Policy,
     ReplayBuffer,
     RunFolder,
-    RunLogger,
     SACArgs,
     SquashedGaussianActor,
     TwinQ,
-    episode_seed,
-    evaluate,
-    load_checkpoint,
-    save_checkpoint,
-    save_policy,
+    finish,
+    make_envs,
     setup_torch,
     soft_update,
-    write_summary,
+    train,
 )
 
 SCRIPT = "sac_terl"
@@ -92,10 +88,7 @@ def main(args: Args) -> dict[str, float]:
     folder = RunFolder(args, SCRIPT)
     np_rng = np.random.default_rng(args.seed)
 
-    env_kwargs = {"max_episode_steps": args.max_episode_steps} if args.max_episode_steps else {}
-    env = make_env(args.env_id, **env_kwargs)
-    eval_env = make_env(args.env_id, **env_kwargs)
-    scaler = ActionScaler(env.action_space)
+    env, eval_env, scaler = make_envs(args)
     obs_dim, action_dim = env.observation_space.shape[0], scaler.dim
 
     # ---- networks: encoder + predictor (the entropy model), actor on z, twin critics on s.
@@ -143,7 +136,7 @@ def main(args: Args) -> dict[str, float]:
     alpha_optimizer = torch.optim.Adam([log_alpha], lr=args.alpha_lr)
     rb = ReplayBuffer(obs_dim, action_dim, args.buffer_size, device, seed=args.seed)
 
-    # ---- resume: restore every piece of state; the run continues at an episode boundary.
+    # ---- what a checkpoint holds (the replay buffer and the RNGs are added by the loop).
     stateful = {
         "model": model,
         "actor": actor,
@@ -156,14 +149,8 @@ def main(args: Args) -> dict[str, float]:
         "temperature_optimizer": temperature_optimizer,
         "alpha_optimizer": alpha_optimizer,
     }
-    start_step, episode = 0, 0
-    if args.resume:
-        start_step, episode = load_checkpoint(
-            folder.checkpoint, stateful=stateful, replay=rb, np_rng=np_rng
-        )
-    log = RunLogger(folder, args, start_step, resumed=args.resume)
 
-    def update(data: Batch, actor_step: bool) -> dict[str, torch.Tensor]:
+    def joint_update(data: Batch, actor_step: bool) -> dict[str, torch.Tensor]:
         temperature, alpha = log_temperature.detach().exp(), log_alpha.detach().exp()
         # Encoder, predictor and policy at s_t and s_{t+1}; with gradients on actor steps, whose
         # objective reuses them (the critic's target only reads them, detached).
@@ -233,95 +220,51 @@ def main(args: Args) -> dict[str, float]:
         stats["terl/alpha"] = log_alpha.detach().exp()
         return stats
 
-    def checkpoint(step: int) -> None:
-        save_checkpoint(
-            folder.checkpoint,
-            step=step,
-            episode=episode,
-            args=args,
-            stateful=stateful,
-            replay=rb,
-            np_rng=np_rng,
-        )
+    def update(global_step: int) -> dict[str, torch.Tensor]:
+        """One TERL step: critic every step; actor, encoder, predictor and targets every 2."""
+        actor_step = global_step % args.policy_frequency == 0
+        stats = joint_update(rb.sample(args.batch_size), actor_step)
+        if global_step % args.target_network_frequency == 0:
+            soft_update(critic_target, critic, args.tau)
+        return stats
+
+    def evaluation_bits(result: EvalResult) -> dict[str, float]:
+        """Bits per step of the evaluation's actions under the current predictor."""
+        normalized = np.stack([scaler.to_normalized(a) for a in result.actions])
+        log_q = trajectory_log_q(model, result.states, normalized, result.lengths)
+        return {"eval/bits_per_step": float(-log_q.mean() / LOG_2)}
 
     # ---- the loop: act on z, store (with a_{t-1}), update once per step after learning_starts.
-    obs, _ = env.reset(seed=episode_seed(args.seed, episode))
-    prev_action = np.zeros(action_dim, np.float32)
-    episode_return, episode_length = 0.0, 0
-    next_checkpoint = (start_step // args.checkpoint_every + 1) * args.checkpoint_every
-    stats: dict[str, torch.Tensor] = {}
-    for global_step in range(start_step, args.total_timesteps):
-        step = global_step + 1
-        if global_step < args.learning_starts:
-            action = np_rng.uniform(-1.0, 1.0, action_dim).astype(np.float32)
-        else:
-            action = policy.act(obs, deterministic=False)
-        next_obs, reward, terminated, truncated, _ = env.step(scaler.to_env(action))
-        rb.add(obs, action, reward, next_obs, terminated, prev_action)
-        obs, prev_action = next_obs, action
-        episode_return += float(reward)
-        episode_length += 1
-
-        if global_step >= args.learning_starts:
-            actor_step = global_step % args.policy_frequency == 0
-            stats.update(update(rb.sample(args.batch_size), actor_step))
-            if global_step % args.target_network_frequency == 0:
-                soft_update(critic_target, critic, args.tau)
-
-        if step % args.log_every == 0:
-            log.scalars(step, stats)
-            log.sps(step)
-        if step % args.eval_every == 0 or step == args.total_timesteps:
-            result = evaluate(policy, eval_env, scaler, args.eval_episodes, seed=10**6)
-            normalized = np.stack([scaler.to_normalized(a) for a in result.actions])
-            eval_log_q = trajectory_log_q(model, result.states, normalized, result.lengths)
-            eval_bits = float(-eval_log_q.mean() / LOG_2)
-            log.evaluation(step, result.returns)
-            log.scalars(step, {"eval/bits_per_step": eval_bits})
-        log.progress.update(1)
-
-        if terminated or truncated:
-            log.episode(step, episode_return, episode_length)
-            episode += 1
-            obs, _ = env.reset(seed=episode_seed(args.seed, episode))
-            prev_action = np.zeros(action_dim, np.float32)
-            episode_return, episode_length = 0.0, 0
-            if step >= next_checkpoint and step < args.total_timesteps:
-                checkpoint(step)
-                next_checkpoint = (step // args.checkpoint_every + 1) * args.checkpoint_every
+    result, evaluation = train(
+        args,
+        folder=folder,
+        env=env,
+        eval_env=eval_env,
+        scaler=scaler,
+        policy=policy,
+        replay=rb,
+        stateful=stateful,
+        np_rng=np_rng,
+        update=update,
+        evaluation_scalars=evaluation_bits,
+    )
 
     # ---- outputs: the policy (with the whole entropy model), trajectories and a summary.
-    save_policy(
-        folder.model,
-        policy,
-        algorithm=SCRIPT,
-        env_id=args.env_id,
+    alpha, bits = log_alpha.exp().item(), evaluation["eval/bits_per_step"]
+    return finish(
+        args,
+        SCRIPT,
+        folder=folder,
+        policy=policy,
+        result=result,
         encoder={"kind": "terl", "config": model.config.to_dict()},
-        extra={"entropy_model": model.state_dict(), "alpha": log_alpha.exp().item()},
+        policy_extra={"entropy_model": model.state_dict(), "alpha": alpha},
+        summary_extra={"alpha": alpha, "eval_bits_per_step": bits},
+        message=(
+            f"; the policy's actions cost {bits:.2f} bits per step under the learned "
+            f"predictor (alpha = {alpha:.2g})"
+        ),
     )
-    result.save(folder.trajectories)
-    summary = {
-        "algorithm": SCRIPT,
-        "env_id": args.env_id,
-        "seed": args.seed,
-        "steps": args.total_timesteps,
-        "alpha": log_alpha.exp().item(),
-        "eval_return_mean": result.mean_return,
-        "eval_return_std": float(result.returns.std()),
-        "eval_bits_per_step": eval_bits,
-    }
-    write_summary(folder.summary, summary)
-    log.close()
-    print(
-        f"{SCRIPT} on {args.env_id}: final evaluation return {result.mean_return:.1f} "
-        f"+- {result.returns.std():.1f} over {args.eval_episodes} episodes; "
-        f"the policy's actions cost {eval_bits:.2f} bits per step under the learned predictor "
-        f"(alpha = {log_alpha.exp().item():.2g})\n"
-        f"  logs:         tensorboard --logdir {folder.path}\n"
-        f"  policy:       {folder.model}\n"
-        f"  trajectories: {folder.trajectories}"
-    )
-    return summary
 
 
 if __name__ == "__main__":

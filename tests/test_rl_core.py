@@ -97,6 +97,7 @@ def test_replay_buffer_wraps_around_and_round_trips_its_state():
             np.full(2, i + 1, np.float32),
             i == 7,
             np.full(1, i - 1, np.float32),
+            episode_step=i,
         )
     assert len(rb) == 5
     assert sorted(rb.state_dict()["reward"].tolist()) == [3, 4, 5, 6, 7]

@@ -54,7 +54,11 @@ def scalars(run_dir: Path) -> dict[str, list[float]]:
     return {tag: [e.value for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
 
 
-@pytest.mark.parametrize("name", ["sac", "sac_terl"])
+SCRIPT_NAMES = ["sac", "sac_terl", "sac_lzsac", "sac_rpc"]
+ACTOR_INPUT = {"sac": 17, "sac_terl": 30, "sac_lzsac": 17, "sac_rpc": 10}  # cheetah: s or z
+
+
+@pytest.mark.parametrize("name", SCRIPT_NAMES)
 def test_script_trains_with_real_updates_and_writes_its_outputs(tmp_path, name):
     script = load_script(name)
     summary = script.main(script.Args(**tiny_args(tmp_path)))
@@ -73,8 +77,7 @@ def test_script_trains_with_real_updates_and_writes_its_outputs(tmp_path, name):
     assert meta["algorithm"] == name
     # The trained actor differs from its initialization under the same seed: updates happened.
     torch.manual_seed(1)
-    input_dim = 30 if name == "sac_terl" else 17
-    fresh = script.SquashedGaussianActor(input_dim, 6)
+    fresh = script.SquashedGaussianActor(ACTOR_INPUT[name], 6, **_layers(name))
     assert not torch.equal(fresh.net[0].weight, policy.actor.net[0].weight)
 
     traj = np.load(run_dir / "eval_trajectories.npz")
@@ -89,6 +92,33 @@ def test_script_trains_with_real_updates_and_writes_its_outputs(tmp_path, name):
         # The predictor learned something: the bits of the replayed actions fell.
         bits = logged["terl/bits_per_step"]
         assert bits[-1] < bits[0]
+    if name == "sac_lzsac":
+        # Random 6-D actions add bytes to an lz4-compressed history: the bonus is negative.
+        assert all(b < 0 for b in logged["lz/bonus"])
+        assert all(3 <= length <= 49 for length in logged["lz/history_length"])
+    if name == "sac_rpc":
+        assert all(kl > 0 for kl in logged["rpc/kl"])
+        assert summary["lambda"] > 0
+        # The deterministic policy acts on the encoder's mean: the same action twice.
+        obs = traj["states"][0]
+        np.testing.assert_array_equal(policy.act(obs), policy.act(obs))
+
+
+def _layers(name: str) -> dict:
+    return {"hidden_layers": 0} if name == "sac_rpc" else {}
+
+
+@pytest.mark.parametrize(("budget", "lambda_init", "direction"), [(0.0, 1e-6, 1), (50.0, 1.0, -1)])
+def test_rpc_lambda_moves_toward_its_kl_budget(tmp_path, budget, lambda_init, direction):
+    script = load_script("sac_rpc")
+    # The KL is always above 0 nats and far below 50 at the start: lambda rises, or falls
+    # (from 1: RPC's initial 1e-6 is also its lower clip).
+    args = tiny_args(tmp_path, total_timesteps=330, log_every=10)
+    script.main(script.Args(**args, kl_budget=budget, lambda_init=lambda_init, lambda_lr=1e-2))
+    lam = scalars(tmp_path / "cheetah-run__sac_rpc__seed1")["rpc/lambda"]
+    assert len(lam) >= 5
+    steps = np.diff(np.log(lam))
+    assert (direction * steps > 0).all(), lam
 
 
 def test_terl_autotuned_alpha_moves_toward_its_bit_budget(tmp_path):
@@ -139,7 +169,7 @@ def cli(args: dict) -> list[str]:
     return out
 
 
-@pytest.mark.parametrize("name", ["sac", "sac_terl"])
+@pytest.mark.parametrize("name", SCRIPT_NAMES)
 def test_resume_after_a_forced_kill_gives_the_uninterrupted_result(tmp_path, name):
     args = tiny_args(tmp_path, total_timesteps=700, checkpoint_every=300)
     command = [sys.executable, str(SCRIPTS / f"{name}.py"), *cli(args)]
@@ -162,8 +192,9 @@ def test_resume_after_a_forced_kill_gives_the_uninterrupted_result(tmp_path, nam
     resumed = torch.load(tmp_path / "killed" / "model.pt", weights_only=True)
     for key, tensor in straight["actor"].items():
         assert torch.equal(tensor, resumed["actor"][key]), key
-    for key, tensor in straight["extra"].get("entropy_model", {}).items():
-        assert torch.equal(tensor, resumed["extra"]["entropy_model"][key]), key
+    for part in ("entropy_model", "latent_model"):
+        for key, tensor in straight["extra"].get(part, {}).items():
+            assert torch.equal(tensor, resumed["extra"][part][key]), key
     a = json.loads((tmp_path / "straight" / "summary.json").read_text())
     b = json.loads((tmp_path / "killed" / "summary.json").read_text())
     assert a == b

@@ -13,14 +13,25 @@ from terl_wrappers.rl.common import (
     save_policy,
     write_summary,
 )
-from terl_wrappers.rl.networks import SquashedGaussianActor, TwinQ, soft_update
+from terl_wrappers.rl.loop import EVAL_SEED, finish, make_envs, train
+from terl_wrappers.rl.networks import (
+    GaussianEncoder,
+    SquashedGaussianActor,
+    TwinQ,
+    gaussian_kl,
+    soft_update,
+)
 from terl_wrappers.rl.replay import Batch, ReplayBuffer
 from terl_wrappers.rl.run import RunFolder, RunLogger, setup_torch
+from terl_wrappers.rl.sequence_prior import CompressionCost
 
 __all__ = [
+    "EVAL_SEED",
     "ActionScaler",
     "Batch",
+    "CompressionCost",
     "EvalResult",
+    "GaussianEncoder",
     "Policy",
     "ReplayBuffer",
     "RunFolder",
@@ -30,11 +41,15 @@ __all__ = [
     "TwinQ",
     "episode_seed",
     "evaluate",
+    "finish",
+    "gaussian_kl",
     "load_checkpoint",
     "load_policy",
+    "make_envs",
     "save_checkpoint",
     "save_policy",
     "setup_torch",
     "soft_update",
+    "train",
     "write_summary",
 ]

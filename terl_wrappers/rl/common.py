@@ -20,7 +20,7 @@ from torch import nn
 
 from terl_wrappers.entropy_model import EntropyModelConfig, mlp
 from terl_wrappers.io import atomic_torch_save, load_torch_file
-from terl_wrappers.rl.networks import SquashedGaussianActor
+from terl_wrappers.rl.networks import GaussianEncoder, SquashedGaussianActor
 from terl_wrappers.rl.replay import ReplayBuffer
 
 POLICY_FORMAT = "terl-wrappers/policy"
@@ -73,6 +73,8 @@ class Policy(nn.Module):
     Args:
         actor: The actor head.
         encoder: Maps the flat state to the actor's input (TERL: ``z = e(s)``); ``None`` for SAC.
+            A stochastic encoder (RPC's) has a ``sample`` method, used when acting
+            stochastically; calling it gives the mean, used when acting deterministically.
     """
 
     def __init__(self, actor: SquashedGaussianActor, encoder: nn.Module | None = None) -> None:
@@ -80,15 +82,19 @@ class Policy(nn.Module):
         self.actor = actor
         self.encoder = encoder if encoder is not None else nn.Identity()
 
-    def features(self, obs: torch.Tensor) -> torch.Tensor:
-        """The actor's input for a batch of flat states."""
+    def features(self, obs: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
+        """The actor's input for a batch of flat states (a sample of a stochastic encoder's
+        latent unless ``deterministic``)."""
+        if not deterministic and hasattr(self.encoder, "sample"):
+            return self.encoder.sample(obs)
         return self.encoder(obs)
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
         """A normalized action for one flat observation (mean action if ``deterministic``)."""
         device = next(self.actor.parameters()).device
-        x = self.features(torch.as_tensor(obs, dtype=torch.float32, device=device)[None])
+        obs_tensor = torch.as_tensor(obs, dtype=torch.float32, device=device)[None]
+        x = self.features(obs_tensor, deterministic)
         action = self.actor.deterministic(x) if deterministic else self.actor.sample(x)[0]
         return action[0].cpu().numpy()
 
@@ -134,6 +140,8 @@ def build_encoder(spec: dict[str, Any]) -> nn.Module:
     if spec["kind"] == "terl":
         c = EntropyModelConfig(**spec["config"])
         return mlp(c.obs_dim, c.hidden_dim, c.latent_dim, c.num_layers)
+    if spec["kind"] == "rpc":
+        return GaussianEncoder(**spec["config"])
     raise ValueError(f"unknown encoder kind {spec['kind']!r} in policy file")
 
 

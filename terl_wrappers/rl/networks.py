@@ -20,9 +20,10 @@ class SquashedGaussianActor(nn.Module):
     Args:
         input_dim: Size of the actor's input.
         action_dim: Size of the action.
-        hidden_dim: Width of the two hidden layers.
+        hidden_dim: Width of the hidden layers.
         log_std_min: Lower bound of the log standard deviation (the paper: -10).
         log_std_max: Upper bound of the log standard deviation (the paper: 2).
+        hidden_layers: Number of hidden layers (SAC and TERL: 2; RPC's head on z: 0, linear).
     """
 
     def __init__(
@@ -32,16 +33,20 @@ class SquashedGaussianActor(nn.Module):
         hidden_dim: int = 256,
         log_std_min: float = -10.0,
         log_std_max: float = 2.0,
+        hidden_layers: int = 2,
     ) -> None:
         super().__init__()
+        if hidden_layers < 0:
+            raise ValueError(f"hidden_layers must be >= 0, got {hidden_layers}")
         self.config = {
             "input_dim": input_dim,
             "action_dim": action_dim,
             "hidden_dim": hidden_dim,
             "log_std_min": log_std_min,
             "log_std_max": log_std_max,
+            "hidden_layers": hidden_layers,
         }
-        self.net = mlp(input_dim, hidden_dim, 2 * action_dim, num_layers=3)
+        self.net = mlp(input_dim, hidden_dim, 2 * action_dim, num_layers=hidden_layers + 1)
         self.log_std_min, self.log_std_max = log_std_min, log_std_max
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -68,6 +73,73 @@ class SquashedGaussianActor(nn.Module):
     def deterministic(self, x: torch.Tensor) -> torch.Tensor:
         """The mean action ``tanh(mu(x))``, used at evaluation."""
         return torch.tanh(self(x)[0])
+
+
+class GaussianEncoder(nn.Module):
+    """RPC's stochastic encoder ``e(z | s) = N(mu(s), diag(sigma(s)^2))``.
+
+    Calling the module gives the mean (what a deterministic policy acts on); :meth:`sample`
+    draws a reparameterized ``z``. The standard deviation is squashed into
+    ``[std_min, std_max]`` in log space.
+
+    Args:
+        obs_dim: Size of the flat state.
+        latent_dim: Size of ``z`` (RPC: 10).
+        hidden_dim: Width of the two hidden layers.
+        std_min: Smallest standard deviation (RPC: 0.1).
+        std_max: Largest standard deviation (RPC: 10).
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        latent_dim: int = 10,
+        hidden_dim: int = 256,
+        std_min: float = 0.1,
+        std_max: float = 10.0,
+    ) -> None:
+        super().__init__()
+        if not 0 < std_min < std_max:
+            raise ValueError(f"need 0 < std_min < std_max, got {std_min}, {std_max}")
+        self.config = {
+            "obs_dim": obs_dim,
+            "latent_dim": latent_dim,
+            "hidden_dim": hidden_dim,
+            "std_min": std_min,
+            "std_max": std_max,
+        }
+        self.net = mlp(obs_dim, hidden_dim, 2 * latent_dim, num_layers=3)
+        self.log_std_bounds = (math.log(std_min), math.log(std_max))
+
+    def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and standard deviation of ``e(z | s)``."""
+        mean, raw = self.net(obs).chunk(2, dim=-1)
+        return mean, squash_log_std(raw, *self.log_std_bounds).exp()
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.distribution(obs)[0]
+
+    def sample(self, obs: torch.Tensor) -> torch.Tensor:
+        """A reparameterized ``z ~ e(z | s)``."""
+        mean, std = self.distribution(obs)
+        return mean + std * torch.randn_like(mean)
+
+
+def gaussian_kl(
+    mean_p: torch.Tensor, std_p: torch.Tensor, mean_q: torch.Tensor, std_q: torch.Tensor
+) -> torch.Tensor:
+    """``KL(N(mean_p, std_p^2) || N(mean_q, std_q^2))`` of diagonal Gaussians, summed over the
+    last dimension (nats).
+
+    Example:
+        >>> import torch
+        >>> zero, one = torch.zeros(1, 2), torch.ones(1, 2)
+        >>> gaussian_kl(one, one, zero, one)  # two dims, each (1 - 0)^2 / 2
+        tensor([1.])
+    """
+    var_ratio = (std_p / std_q).pow(2)
+    mahalanobis = ((mean_p - mean_q) / std_q).pow(2)
+    return 0.5 * (var_ratio + mahalanobis - 1.0 - var_ratio.log()).sum(dim=-1)
 
 
 def squashed_log_prob(

@@ -26,6 +26,10 @@ class Batch(NamedTuple):
 class ReplayBuffer:
     """A ring buffer of transitions ``(s, a, r, s', terminated, a_prev)``.
 
+    Each transition also records its step within its episode, so that :meth:`action_windows`
+    can return the actions that led up to it without crossing into another episode (LZ-SAC's
+    action histories).
+
     Args:
         obs_dim: Size of the flat observation.
         action_dim: Size of the normalized action.
@@ -55,6 +59,7 @@ class ReplayBuffer:
             "next_obs": (obs_dim,),
             "terminated": (),
             "prev_action": (action_dim,),
+            "episode_step": (),
         }
         self._data = {
             name: torch.zeros((capacity, *shape), dtype=torch.float32, device=self.device)
@@ -76,8 +81,14 @@ class ReplayBuffer:
         next_obs: np.ndarray,
         terminated: bool,
         prev_action: np.ndarray,
+        episode_step: int,
     ) -> None:
-        """Store one transition (NumPy inputs; one host-to-device copy per field)."""
+        """Store one transition (NumPy inputs; one host-to-device copy per field).
+
+        ``episode_step`` is ``t`` of ``(s_t, a_t, ...)``: 0 at the first step of an episode.
+        """
+        if episode_step < 0:
+            raise ValueError(f"episode_step must be >= 0, got {episode_step}")
         i = self.cursor
         d = self._data
         d["obs"][i] = torch.from_numpy(obs)
@@ -86,15 +97,54 @@ class ReplayBuffer:
         d["next_obs"][i] = torch.from_numpy(next_obs)
         d["terminated"][i] = float(terminated)
         d["prev_action"][i] = torch.from_numpy(prev_action)
+        d["episode_step"][i] = float(episode_step)
         self.cursor = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
     def sample(self, batch_size: int) -> Batch:
         """A batch drawn uniformly with replacement."""
-        idx = torch.randint(
+        return self.gather(self.sample_indices(batch_size))
+
+    def sample_indices(self, batch_size: int) -> torch.Tensor:
+        """Slots of ``batch_size`` transitions drawn uniformly with replacement."""
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty replay buffer")
+        return torch.randint(
             0, self.size, (batch_size,), generator=self._generator, device=self.device
         )
+
+    def gather(self, idx: torch.Tensor) -> Batch:
+        """The transitions in slots ``idx``."""
         return Batch(*(self._data[name].index_select(0, idx) for name in self._FIELDS))
+
+    def action_windows(self, idx: torch.Tensor, length: int) -> tuple[np.ndarray, np.ndarray]:
+        """The actions ``a_{t-length}, ..., a_t`` that end at each transition ``t`` in ``idx``.
+
+        Args:
+            idx: Slots of the transitions.
+            length: History length ``L``; windows hold ``L + 1`` actions.
+
+        Returns:
+            ``(actions, valid)``: actions of shape ``(B, L + 1, action_dim)``, oldest first, on
+            the CPU; ``valid[b]`` is how many of the ``L`` actions *before* ``a_t`` belong to
+            ``a_t``'s episode and are still stored (the rest of the window, at its start, is
+            padding that must be ignored). ``a_t`` itself is always valid.
+        """
+        if length < 1:
+            raise ValueError(f"length must be positive, got {length}")
+        idx_np = idx.cpu().numpy()
+        back = np.arange(length, -1, -1)
+        slots = (idx_np[:, None] - back[None, :]) % self.capacity
+        actions = self._data["action"].index_select(
+            0, torch.from_numpy(slots.reshape(-1)).to(self.device)
+        )
+        actions = actions.view(len(idx_np), length + 1, -1).cpu().numpy()
+        steps = self._data["episode_step"].index_select(0, idx).cpu().numpy().astype(np.int64)
+        # Slots older than the oldest stored transition were overwritten by newer ones.
+        oldest = self.cursor if self.size == self.capacity else 0
+        stored_before = (idx_np - oldest) % self.capacity
+        valid = np.minimum(np.minimum(steps, stored_before), length)
+        return actions, valid
 
     def state_dict(self) -> dict[str, object]:
         """The stored part of the buffer and the sampler's RNG state, for checkpoints."""
@@ -110,6 +160,9 @@ class ReplayBuffer:
         size = int(state["size"])
         if size > self.capacity:
             raise ValueError(f"checkpoint holds {size} transitions, capacity is {self.capacity}")
+        missing = sorted(set(self._data) - set(state))
+        if missing:
+            raise ValueError(f"the replay state has no {missing}: written by an older version?")
         for name, tensor in self._data.items():
             saved = state[name]
             if saved.shape[1:] != tensor.shape[1:]:

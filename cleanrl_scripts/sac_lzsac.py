@@ -1,0 +1,198 @@
+"""LZ-SAC (Saanum et al., NeurIPS 2023) on the TERL paper's SAC core, in one file (CleanRL style).
+
+LZ-SAC replaces SAC's uniform action prior with a sequence prior: actions that keep the agent's
+action sequence compressible are rewarded. With ``cost(a_seq, a)`` the (negative) number of bytes
+``a`` adds to the lz4-compressed history ``a_seq`` of the last L actions (L drawn in [3, 49] at
+every update), the critic's target and the actor's loss become
+
+    y = r + gamma * (min_i Q'_i(s', a') - beta log pi(a'|s') + beta cost(a_{t-L+1..t}, a')),
+    J_pi = E[ beta log pi(a~|s) - Q(s, a~) - beta cost(a_{t-L..t-1}, a~) ],   a~ ~ pi(.|s).
+
+The histories are windows of consecutive replayed actions that never reach into another
+episode. The cost is piecewise constant in the action, so it passes no gradient to the actor:
+in J_pi it shifts the loss, not the update. Unlike the original code, the temperature is
+learned as in our SAC, the targets start as copies of the critics, and the compression runs
+batched from one buffer.
+
+    python cleanrl_scripts/sac_lzsac.py --env-id dm_control/cheetah-run-v0 --total-timesteps 1000000
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+import tyro
+
+from terl_wrappers.rl import (
+    Batch,
+    CompressionCost,
+    Policy,
+    ReplayBuffer,
+    RunFolder,
+    SACArgs,
+    SquashedGaussianActor,
+    TwinQ,
+    finish,
+    make_envs,
+    setup_torch,
+    soft_update,
+    train,
+)
+
+SCRIPT = "sac_lzsac"
+
+
+@dataclass
+class Args(SACArgs):
+    """LZ-SAC on the SAC core (see SACArgs for the SAC fields)."""
+
+    codec: Literal["lz4", "zlib", "bz2"] = "lz4"
+    """compressor of the action history (lz4 frames, as the original; zlib and bz2 are slower)"""
+    history_min: int = 3
+    """shortest action history L (drawn uniformly in [history_min, history_max] per update)"""
+    history_max: int = 49
+    """longest action history L"""
+    quantization: float = 100.0
+    """actions are compressed as floor(quantization * a), as float32"""
+
+    def validate(self) -> None:
+        super().validate()
+        if not 1 <= self.history_min <= self.history_max:
+            raise ValueError("need 1 <= --history-min <= --history-max")
+
+
+def main(args: Args) -> dict[str, float]:
+    args.validate()
+    device = setup_torch(args)
+    folder = RunFolder(args, SCRIPT)
+    np_rng = np.random.default_rng(args.seed)
+
+    env, eval_env, scaler = make_envs(args)
+    obs_dim, action_dim = env.observation_space.shape[0], scaler.dim
+    cost = CompressionCost(args.codec, args.quantization)
+
+    # ---- networks: SAC's (actor on the raw state, fused twin critics and their targets).
+    actor = SquashedGaussianActor(
+        obs_dim, action_dim, args.hidden_dim, args.actor_log_std_min, args.actor_log_std_max
+    ).to(device)
+    critic = TwinQ(obs_dim, action_dim, args.hidden_dim).to(device)
+    critic_target = TwinQ(obs_dim, action_dim, args.hidden_dim).to(device)
+    critic_target.load_state_dict(critic.state_dict())
+    critic_target.requires_grad_(False)
+    policy = Policy(actor)
+
+    log_temperature = torch.tensor(math.log(args.init_temperature), device=device)
+    log_temperature.requires_grad_(args.autotune_temperature)
+    target_entropy = -float(action_dim)
+    fused = device.type in ("cpu", "cuda")
+    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.policy_lr, fused=fused)
+    critic_optimizer = torch.optim.Adam(critic.parameters(), lr=args.q_lr, fused=fused)
+    temperature_optimizer = torch.optim.Adam([log_temperature], lr=args.temperature_lr)
+    rb = ReplayBuffer(obs_dim, action_dim, args.buffer_size, device, seed=args.seed)
+
+    # ---- what a checkpoint holds (the replay buffer and the RNGs are added by the loop).
+    stateful = {
+        "actor": actor,
+        "critic": critic,
+        "critic_target": critic_target,
+        "log_temperature": log_temperature,
+        "actor_optimizer": actor_optimizer,
+        "critic_optimizer": critic_optimizer,
+        "temperature_optimizer": temperature_optimizer,
+    }
+
+    def sequence_cost(history: np.ndarray, valid: np.ndarray, action: torch.Tensor) -> torch.Tensor:
+        """cost(history, action) in bytes, as a tensor beside ``action`` (no gradient)."""
+        costs = cost(history, valid, action.detach().cpu().numpy())
+        return torch.from_numpy(costs).to(action.device)
+
+    def update_critic(
+        data: Batch, history: np.ndarray, valid: np.ndarray
+    ) -> dict[str, torch.Tensor]:
+        temperature = log_temperature.detach().exp()
+        with torch.no_grad():
+            next_action, next_log_pi = actor.sample(data.next_obs)
+            bonus = temperature * sequence_cost(history, valid, next_action)
+            next_q = critic_target(data.next_obs, next_action).min(0).values
+            target_q = data.reward + args.gamma * (1.0 - data.terminated) * (
+                next_q - temperature * next_log_pi + bonus
+            )
+        q = critic(data.obs, data.action)
+        critic_loss = (q - target_q).pow(2).mean(1).sum()
+        critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        critic_optimizer.step()
+        return {
+            "losses/critic_loss": critic_loss.detach(),
+            "losses/q_mean": q.detach().mean(),
+            "lz/bonus": bonus.mean(),
+        }
+
+    def update_actor(
+        obs: torch.Tensor, history: np.ndarray, valid: np.ndarray
+    ) -> dict[str, torch.Tensor]:
+        temperature = log_temperature.detach().exp()
+        action, log_pi = actor.sample(obs)
+        critic.requires_grad_(False)  # gradients flow through Q to the action only
+        q = critic(obs, action).min(0).values
+        critic.requires_grad_(True)
+        action_cost = sequence_cost(history, valid, action)
+        actor_loss = (temperature * log_pi - q - temperature * action_cost).mean()
+        actor_optimizer.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        actor_optimizer.step()
+        stats = {
+            "losses/actor_loss": actor_loss.detach(),
+            "losses/entropy": -log_pi.detach().mean(),
+            "lz/bytes_per_action": -action_cost.mean(),
+        }
+        if args.autotune_temperature:
+            temperature_loss = -(log_temperature * (log_pi.detach() + target_entropy)).mean()
+            temperature_optimizer.zero_grad(set_to_none=True)
+            temperature_loss.backward()
+            temperature_optimizer.step()
+        stats["losses/temperature"] = log_temperature.detach().exp()
+        return stats
+
+    def update(global_step: int) -> dict[str, torch.Tensor]:
+        """One LZ-SAC step: a fresh history length, the batch's action windows, then SAC's order."""
+        idx = rb.sample_indices(args.batch_size)
+        data = rb.gather(idx)
+        length = int(np_rng.integers(args.history_min, args.history_max + 1))
+        # windows[:, i] is a_{t-L+i}; before_t actions precede a_t within its episode.
+        windows, before_t = rb.action_windows(idx, length)
+        # At s_{t+1} the history ends with a_t; at s_t it ends with a_{t-1}.
+        stats = update_critic(data, windows[:, 1:], np.minimum(before_t + 1, length))
+        if global_step % args.policy_frequency == 0:
+            stats.update(update_actor(data.obs, windows[:, :-1], before_t))
+        if global_step % args.target_network_frequency == 0:
+            soft_update(critic_target, critic, args.tau)
+        stats["lz/history_length"] = torch.tensor(float(length))
+        return stats
+
+    # ---- the loop (act, store, update once per step after learning_starts, evaluate, checkpoint).
+    result, _ = train(
+        args,
+        folder=folder,
+        env=env,
+        eval_env=eval_env,
+        scaler=scaler,
+        policy=policy,
+        replay=rb,
+        stateful=stateful,
+        np_rng=np_rng,
+        update=update,
+    )
+    # ---- outputs: the policy, the final evaluation's trajectories and a summary.
+    summary_extra = {"codec": args.codec}
+    return finish(
+        args, SCRIPT, folder=folder, policy=policy, result=result, summary_extra=summary_extra
+    )
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
