@@ -1,4 +1,4 @@
-"""Training speed of CleanRL's SAC against the project's sac.py and sac_terl.py, in one run.
+"""Training speed of CleanRL's SAC against the project's four scripts, in one run.
 
 Measures env steps per second during the update phase (one env step and one gradient update of
 the critics per step, after ``learning_starts``) on dm_control/cheetah-run-v0, CPU, batch 256,
@@ -10,7 +10,9 @@ for these contenders, run as subprocesses with the same ``learning_starts`` and 
     string replacements, each required to match once; its update code is untouched;
   * ``cleanrl_scripts/sac.py`` and ``cleanrl_scripts/sac_terl.py``, with their own defaults
     (float32 matmuls, as CleanRL), and again with ``--fast-matmul`` (bf16 products with float32
-    accumulation on CPUs with AMX).
+    accumulation on CPUs with AMX);
+  * the baselines ``cleanrl_scripts/sac_lzsac.py`` and ``cleanrl_scripts/sac_rpc.py``, whose
+    target is a ratio to sac.py (at least 0.6x).
 
 How: every contender writes the scalar ``charts/SPS`` to TensorBoard every 100 env steps
 (CleanRL's hard-coded interval; the project scripts get ``--log-every 100``), each at the end of
@@ -31,7 +33,7 @@ targets every step; the project scripts (the TERL paper's table) once and every 
 Run, from the repository root (needs the ``sb3`` extra: CleanRL uses SB3's ReplayBuffer):
 
     python benchmarks/bench_sac_speed.py [--steps 3000] [--learning-starts 2000] [--repeats 3]
-        [--threads 1]
+        [--threads 1] [--only sac.py sac_lzsac.py sac_rpc.py]
 
 The table is printed and appended, with date, machine and command, to
 ``benchmarks/results/sac_speed.md``.
@@ -65,6 +67,8 @@ LOG_EVERY = 100  # CleanRL's hard-coded logging interval, given to the project s
 NEVER = str(10**9)  # an eval / checkpoint interval no run reaches
 TAG = "charts/SPS"  # logged by all three at the end of a logging iteration
 
+CLEANRL = "CleanRL sac_continuous_action.py"
+SAC = "sac.py"
 CLEANRL_VERSION = "1.2.0"
 CLEANRL_WHEEL = f"cleanrl-{CLEANRL_VERSION}-py3-none-any.whl"
 CLEANRL_MEMBER = "cleanrl/sac_continuous_action.py"
@@ -153,7 +157,8 @@ class Contender:
 
     name: str
     command: Callable[[int], list[str]]
-    target: float | None  # the wanted speed-up over CleanRL; None for CleanRL itself
+    target: float | None  # the wanted speed ratio; None for CleanRL itself
+    against: str = CLEANRL  # the contender the target ratio is measured against
 
 
 def cleanrl_source() -> str:
@@ -183,7 +188,7 @@ def patch(source: str) -> str:
 
 
 def contenders(cleanrl_script: Path, learning_starts: int, threads: int) -> list[Contender]:
-    """The three scripts, each run in its own working directory (where it writes its logs)."""
+    """Every contender, each run in its own working directory (where it writes its logs)."""
     common = ["--env-id", ENV_ID, "--learning-starts", str(learning_starts)]
     common += ["--batch-size", str(BATCH_SIZE)]
 
@@ -204,9 +209,11 @@ def contenders(cleanrl_script: Path, learning_starts: int, threads: int) -> list
         return command
 
     return [
-        Contender("CleanRL sac_continuous_action.py", cleanrl, None),
-        Contender("sac.py", project("sac"), 2.0),
+        Contender(CLEANRL, cleanrl, None),
+        Contender(SAC, project("sac"), 2.0),
         Contender("sac_terl.py", project("sac_terl"), 1.5),
+        Contender("sac_lzsac.py", project("sac_lzsac"), 0.6, against=SAC),
+        Contender("sac_rpc.py", project("sac_rpc"), 0.6, against=SAC),
         Contender("sac.py --fast-matmul", project("sac", "--fast-matmul"), 2.0),
         Contender("sac_terl.py --fast-matmul", project("sac_terl", "--fast-matmul"), 1.5),
     ]
@@ -241,22 +248,28 @@ def run_once(contender: Contender, total: int, span: tuple[int, int], env: dict[
 
 
 def table(runs: list[Contender], sps: dict[str, list[float]]) -> str:
-    """Markdown: median SPS per contender and its ratio to CleanRL's (the one without target)."""
+    """Markdown: median SPS per contender, its ratios to CleanRL's and sac.py's, its target."""
     medians = {name: statistics.median(values) for name, values in sps.items()}
-    (baseline,) = (medians[c.name] for c in runs if c.target is None)
+
+    def ratio(name: str, against: str) -> str:
+        return f"{medians[name] / medians[against]:.2f}x" if against in medians else "-"
+
     lines = [
-        "| contender | median SPS | runs | vs CleanRL | target |",
-        "|---|---:|---|---:|---|",
+        "| contender | median SPS | runs | vs CleanRL | vs sac.py | target |",
+        "|---|---:|---|---:|---:|---|",
     ]
     for contender in runs:
-        name, target = contender.name, contender.target
-        median = medians[name]
-        ratio = median / baseline
-        verdict = (
-            "-" if target is None else f"{target:.1f}x ({'met' if ratio >= target else 'missed'})"
+        name, target, against = contender.name, contender.target, contender.against
+        verdict = "-"
+        if target is not None and against in medians:
+            met = medians[name] / medians[against] >= target
+            short = "CleanRL" if against == CLEANRL else against
+            verdict = f"{target:.1f}x {short} ({'met' if met else 'missed'})"
+        values = ", ".join(f"{value:.1f}" for value in sps[name])
+        lines.append(
+            f"| {name} | {medians[name]:.1f} | {values} | {ratio(name, CLEANRL)} | "
+            f"{ratio(name, SAC)} | {verdict} |"
         )
-        runs = ", ".join(f"{value:.1f}" for value in sps[name])
-        lines.append(f"| {name} | {median:.1f} | {runs} | {ratio:.2f}x | {verdict} |")
     return "\n".join(lines)
 
 
@@ -300,6 +313,12 @@ def main() -> None:
     parser.add_argument("--learning-starts", type=int, default=2000, help="random-action steps")
     parser.add_argument("--repeats", type=int, default=3, help="runs per contender")
     parser.add_argument("--threads", type=int, default=1, help="torch threads; 0: torch default")
+    parser.add_argument(
+        "--only",
+        nargs="+",
+        metavar="NAME",
+        help="run only these contenders (names as in the table, e.g. sac.py sac_rpc.py)",
+    )
     args = parser.parse_args()
     if args.learning_starts < BATCH_SIZE:
         parser.error(f"--learning-starts must be at least the batch size {BATCH_SIZE}")
@@ -312,6 +331,11 @@ def main() -> None:
         script = Path(tmp) / "sac_continuous_action.py"
         script.write_text(patch(cleanrl_source()))
         runs = contenders(script, args.learning_starts, args.threads)
+        if args.only:
+            unknown = set(args.only) - {contender.name for contender in runs}
+            if unknown:
+                parser.error(f"--only: unknown contenders {sorted(unknown)}")
+            runs = [contender for contender in runs if contender.name in args.only]
         sps: dict[str, list[float]] = {contender.name: [] for contender in runs}
         total = args.learning_starts + args.steps
         for repeat in range(args.repeats):
