@@ -11,6 +11,7 @@ from terl_wrappers.wrappers import (
     ActionNoise,
     MassScale,
     ObservationNoise,
+    TrajectoryEntropyVectorWrapper,
     TrajectoryEntropyWrapper,
 )
 
@@ -27,6 +28,7 @@ __all__ = [
     "TaskInfo",
     "TrainingConfig",
     "TrajectoryEntropyModel",
+    "TrajectoryEntropyVectorWrapper",
     "TrajectoryEntropyWrapper",
     "__version__",
     "make_env",

@@ -99,6 +99,12 @@ class TrajectoryEntropyModel(nn.Module):
     Args:
         config: The networks' shape; see :class:`EntropyModelConfig`.
 
+    Attributes:
+        config: The networks' shape, as given.
+        encoder: MLP from the flat state to ``z`` (``config.latent_dim`` values).
+        predictor: MLP from ``[z_t, z_{t+1}, a_{t-1}]`` to the mean and raw log std of the
+            Gaussian over ``a_t``.
+
     Example:
         >>> import torch
         >>> from terl_wrappers import EntropyModelConfig, TrajectoryEntropyModel
@@ -230,6 +236,41 @@ class NumpyEntropyModel:
         scaled = (action - mean) * np.exp(-log_std)
         return float(-0.5 * scaled.dot(scaled) - log_std.sum() - a * _HALF_LOG_2PI)
 
+    def encode_batch(self, obs: np.ndarray) -> np.ndarray:
+        """``z = e(s)`` of a batch of flat float32 observations ``(B, obs_dim)``, one pass.
+
+        Meant for the small batches of a vector step (one row per sub-environment); large
+        batches are faster through the torch model, whose threads torch controls.
+        """
+        return _forward_batch(self._encoder, obs)
+
+    def log_prob_batch(
+        self, z: np.ndarray, action: np.ndarray, next_z: np.ndarray, prev_action: np.ndarray
+    ) -> np.ndarray:
+        """``log q(a_t | z_t, z_{t+1}, a_{t-1})`` in nats for a batch, shape ``(B,)``, float64.
+
+        Example:
+            >>> import numpy as np
+            >>> from terl_wrappers import EntropyModelConfig, TrajectoryEntropyModel
+            >>> fast = NumpyEntropyModel(TrajectoryEntropyModel(EntropyModelConfig(3, 2)))
+            >>> obs = np.random.default_rng(0).normal(size=(4, 3)).astype(np.float32)
+            >>> z = fast.encode_batch(obs)
+            >>> actions = np.zeros((4, 2), np.float32)
+            >>> batch = fast.log_prob_batch(z[:3], actions[:3], z[1:], actions[:3])
+            >>> single = [fast.log_prob(z[i], actions[i], z[i + 1], actions[i]) for i in range(3)]
+            >>> bool(np.allclose(batch, single, rtol=1e-5, atol=1e-4))
+            True
+        """
+        inputs = np.concatenate((z, next_z, prev_action), axis=1)
+        out = _forward_batch(self._predictor, inputs)
+        a = self._config.action_dim
+        mean, raw = out[:, :a], out[:, a:]
+        low, high = self._config.log_std_min, self._config.log_std_max
+        log_std = low + 0.5 * (high - low) * (np.tanh(raw) + 1.0)
+        scaled = (action - mean) * np.exp(-log_std)
+        log_prob = -0.5 * np.einsum("ij,ij->i", scaled, scaled) - log_std.sum(axis=1)
+        return log_prob.astype(np.float64) - a * _HALF_LOG_2PI
+
 
 def _linear_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
     return [
@@ -246,6 +287,19 @@ def _forward(layers: Sequence[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> 
         if i < last:
             np.maximum(x, 0.0, out=x)
     return x
+
+
+def _forward_batch(layers: Sequence[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
+    # Features-by-batch layout: ``weight @ h`` reads the weights as stored. ``x @ weight.T`` on
+    # the transposed view is several times slower for small batches with OpenBLAS.
+    h = np.ascontiguousarray(x.T)
+    last = len(layers) - 1
+    for i, (weight, bias) in enumerate(layers):
+        h = weight @ h
+        h += bias[:, None]
+        if i < last:
+            np.maximum(h, 0.0, out=h)
+    return h.T
 
 
 @torch.no_grad()

@@ -65,6 +65,17 @@ class OnlineEntropyTrainer:
         device: Torch device for the model and its updates.
         seed: Seeds the network initialization and the replay sampling. The global torch RNG is
             left untouched.
+
+    Attributes:
+        model_config: The networks' shape, as given.
+        training: The training schedule in use.
+        device: The torch device of the model.
+        model: The encoder and predictor being trained.
+        optimizer: Adam over the model's parameters.
+        fast: NumPy views of the model's weights for per-step scoring; refreshed after updates.
+        num_added: Transitions added so far (including those overwritten in the ring buffer).
+        num_updates: Gradient updates done so far.
+        last_loss: Loss (mean negative ``log q``, nats) of the last update; NaN before the first.
     """
 
     def __init__(
@@ -125,6 +136,44 @@ class OnlineEntropyTrainer:
         self._size = min(self._size + 1, self.training.buffer_size)
         self.num_added += 1
         self._since_round += 1
+        if self._size < max(self.training.learning_starts, 1):
+            return False
+        if self._since_round < self.training.train_every:
+            return False
+        self._since_round = 0
+        for _ in range(self.training.gradient_steps):
+            self.update()
+        return True
+
+    def add_batch(
+        self,
+        obs: np.ndarray,
+        action: np.ndarray,
+        next_obs: np.ndarray,
+        prev_action: np.ndarray,
+    ) -> bool:
+        """Store a batch of transitions (rows); run at most one round of updates when one is due.
+
+        The vector wrappers call this once per vector step with the pooled transitions of all
+        sub-environments; :attr:`TrainingConfig.train_every` still counts transitions.
+
+        Returns:
+            Whether the model's weights changed.
+        """
+        count = len(obs)
+        if count == 0:
+            return False
+        capacity = self.training.buffer_size
+        keep = min(count, capacity)
+        idx = (self._cursor + np.arange(keep)) % capacity
+        self._obs[idx] = obs[-keep:]
+        self._action[idx] = action[-keep:]
+        self._next_obs[idx] = next_obs[-keep:]
+        self._prev_action[idx] = prev_action[-keep:]
+        self._cursor = int((self._cursor + keep) % capacity)
+        self._size = min(self._size + keep, capacity)
+        self.num_added += count
+        self._since_round += count
         if self._size < max(self.training.learning_starts, 1):
             return False
         if self._since_round < self.training.train_every:

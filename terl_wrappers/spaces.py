@@ -62,6 +62,37 @@ class ObservationFlattener:
             )
         return np.asarray(spaces.flatten(self.space, obs), dtype=np.float32)
 
+    def batch(self, obs: Any, batch_size: int) -> np.ndarray:
+        """A batch of observations (stacked as vector envs return them) as ``(B, dim)`` float32.
+
+        Args:
+            obs: For a Box space an array ``(B, *shape)``; for a Dict of Box a dict of such
+                arrays; for other spaces a batch as :func:`gymnasium.vector.utils.concatenate`
+                builds it.
+            batch_size: ``B``, the number of observations in the batch.
+
+        Example:
+            >>> import numpy as np
+            >>> from gymnasium import spaces
+            >>> space = spaces.Dict({"a": spaces.Box(-1, 1, (2,)), "b": spaces.Box(-1, 1, (1,))})
+            >>> ObservationFlattener(space).batch({"a": np.ones((3, 2)), "b": np.zeros((3, 1))}, 3)
+            array([[1., 1., 0.],
+                   [1., 1., 0.],
+                   [1., 1., 0.]], dtype=float32)
+        """
+        if isinstance(self.space, spaces.Box):
+            return np.asarray(obs, dtype=np.float32).reshape(batch_size, self.dim)
+        if self._box_keys is not None:
+            return np.concatenate(
+                [
+                    np.asarray(obs[k], dtype=np.float32).reshape(batch_size, -1)
+                    for k in self._box_keys
+                ],
+                axis=1,
+            )
+        items = gym.vector.utils.iterate(gym.vector.utils.batch_space(self.space, batch_size), obs)
+        return np.stack([self(item) for item in items])
+
 
 class ActionNormalizer:
     """Maps actions of a Box space onto ``[-1, 1]`` per dimension, clipped.
@@ -103,6 +134,14 @@ class ActionNormalizer:
         scaled = (np.asarray(action, dtype=np.float32).reshape(-1) - self._center) * (
             self._inv_half_range
         )
+        if self._all_bounded:
+            return np.clip(scaled, -1.0, 1.0, out=scaled)
+        return np.where(self._bounded, np.clip(scaled, -1.0, 1.0), scaled).astype(np.float32)
+
+    def batch(self, actions: Any) -> np.ndarray:
+        """A batch of actions ``(B, *shape)`` as float32 rows ``(B, dim)`` in ``[-1, 1]``."""
+        flat = np.asarray(actions, dtype=np.float32).reshape(-1, self.dim)
+        scaled = (flat - self._center) * self._inv_half_range
         if self._all_bounded:
             return np.clip(scaled, -1.0, 1.0, out=scaled)
         return np.where(self._bounded, np.clip(scaled, -1.0, 1.0), scaled).astype(np.float32)

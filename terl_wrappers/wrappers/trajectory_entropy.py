@@ -13,6 +13,7 @@ import torch
 
 from terl_wrappers.entropy_model import LOG_2, EntropyModelConfig, TrajectoryEntropyModel
 from terl_wrappers.online_trainer import OnlineEntropyTrainer, TrainingConfig
+from terl_wrappers.relabel import relabel_bonus
 from terl_wrappers.spaces import ActionNormalizer, ObservationFlattener
 
 #: ``info`` key: the inner environment's reward ``r_t``.
@@ -27,6 +28,12 @@ INFO_BITS = "terl_bits"
 INFO_SKIPPED = "terl_skipped"
 #: ``info`` key, set when an episode ends: raw and shaped return, mean bits per step, length.
 INFO_EPISODE = "terl_episode"
+
+#: :data:`INFO_SKIPPED` reasons, shared with the vector wrappers.
+SKIP_OBS_BEFORE = "non-finite observation before the step"
+SKIP_OBS_AFTER = "non-finite observation after the step"
+SKIP_REWARD = "non-finite reward"
+SKIP_ACTION = "non-finite action"
 
 
 def _validate_alpha(alpha: float) -> float:
@@ -87,6 +94,10 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
         TypeError: If the action space is not a Box, the observation space cannot be flattened
             into a vector, or alpha is not a number.
         ValueError: If alpha is negative or not finite, or a training setting is out of range.
+
+    Attributes:
+        trainer: The :class:`~terl_wrappers.OnlineEntropyTrainer` that holds the model, its
+            optimizer and the replay (``trainer.num_updates``, ``trainer.last_loss``).
 
     Example:
         >>> import gymnasium as gym
@@ -253,6 +264,51 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
             }
         return obs, shaped, terminated, truncated, info
 
+    # ------------------------------------------------------------------------------ relabel
+    def relabel_bonus(
+        self,
+        obs: Any,
+        action: Any,
+        next_obs: Any,
+        prev_action: Any,
+        *,
+        episode_start: Any = None,
+        normalized_actions: bool = False,
+    ) -> np.ndarray:
+        """The bonus ``alpha * log q`` of a batch of stored transitions, with the current model.
+
+        For off-policy agents that keep their own replay: the paper recomputes
+        ``r* = r + alpha * log q`` at update time; add this to the stored raw rewards
+        (``info["terl_raw_reward"]``). Arguments as :func:`terl_wrappers.relabel.relabel_bonus`
+        describes: batched observations as the env returns them, actions in the action space's
+        units (or on ``[-1, 1]`` with ``normalized_actions=True``), and an optional
+        ``episode_start`` mask for rows whose previous action is the zero start action.
+
+        Example:
+            >>> import gymnasium as gym, numpy as np
+            >>> from terl_wrappers import TrajectoryEntropyWrapper
+            >>> env = TrajectoryEntropyWrapper(gym.make("Pendulum-v1"), alpha=0.1, seed=0)
+            >>> obs, _ = env.reset(seed=0)
+            >>> action = np.array([0.5], np.float32)
+            >>> next_obs, reward, *_, info = env.step(action)
+            >>> bonus = env.relabel_bonus(obs[None], action[None], next_obs[None],
+            ...                           np.zeros((1, 1)), episode_start=[True])
+            >>> bool(np.isclose(bonus[0], info["terl_bonus"], atol=1e-5))
+            True
+        """
+        return relabel_bonus(
+            self.trainer.model,
+            self._flatten,
+            self._normalize_action,
+            self._alpha,
+            obs,
+            action,
+            next_obs,
+            prev_action,
+            episode_start=episode_start,
+            normalized_actions=normalized_actions,
+        )
+
     # ----------------------------------------------------------------------------- save/load
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the model and its optimizer to ``path`` atomically (the replay is not saved)."""
@@ -282,11 +338,11 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
 
     def _skip_reason(self, next_ok: bool, raw_reward: float, action: np.ndarray) -> str | None:
         if not self._obs_ok:
-            return "non-finite observation before the step"
+            return SKIP_OBS_BEFORE
         if not next_ok:
-            return "non-finite observation after the step"
+            return SKIP_OBS_AFTER
         if not math.isfinite(raw_reward):
-            return "non-finite reward"
+            return SKIP_REWARD
         if not np.isfinite(action).all():
-            return "non-finite action"
+            return SKIP_ACTION
         return None

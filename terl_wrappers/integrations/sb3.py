@@ -1,0 +1,364 @@
+"""Stable-Baselines3 adapter: TERL-shaped rewards for SB3 agents, both returns in SB3's logs.
+
+Two ways in (``pip install terl-wrappers[sb3]``):
+
+- Per sub-environment models, nothing new: ``make_vec_env(env_id, n_envs,
+  wrapper_class=TrajectoryEntropyWrapper, wrapper_kwargs={"alpha": 1e-5})``.
+- One shared model with batched scoring: ``TerlVecEnvWrapper(make_vec_env(env_id, n_envs))``.
+
+Which return does SB3 show? ``make_vec_env`` puts its ``Monitor`` *inside* the TERL wrapper, so
+``monitor.csv`` and ``rollout/ep_rew_mean`` are the **raw** return. Pass :class:`TerlCallback` to
+``learn()`` and the logger also gets ``terl/ep_shaped_return_mean`` (the return the agent
+optimizes), ``terl/ep_raw_return_mean`` and ``terl/ep_bits_per_step_mean``.
+
+:class:`TerlReplayBuffer` recomputes ``r* = r + alpha * log q`` at sampling time with the current
+model, as the paper does, instead of replaying the bonus of the model that collected the step.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
+from stable_baselines3.common.vec_env.vec_normalize import VecNormalize
+
+from terl_wrappers.entropy_model import TrajectoryEntropyModel
+from terl_wrappers.wrappers.trajectory_entropy import (
+    INFO_BITS,
+    INFO_BONUS,
+    INFO_EPISODE,
+    INFO_LOG_Q,
+    INFO_RAW_REWARD,
+    INFO_SKIPPED,
+    _validate_alpha,
+)
+from terl_wrappers.wrappers.vector import BatchedTrajectoryEntropy, make_trainer
+
+__all__ = ["TerlCallback", "TerlReplayBuffer", "TerlVecEnvWrapper", "find_terl_vec_env"]
+
+
+class TerlVecEnvWrapper(VecEnvWrapper):
+    """TERL for an SB3 ``VecEnv``: one shared model, one batched forward per step.
+
+    SB3 vector envs reset a finished sub-environment at once and keep the final observation in
+    ``infos[i]["terminal_observation"]``; the last transition of an episode is scored with it. Each
+    ``infos[i]`` gets the single-env wrapper's keys (``terl_raw_reward``, ``terl_log_q``,
+    ``terl_bonus``, ``terl_bits``, ``terl_skipped`` as Python values) and, when the episode ends,
+    ``terl_episode`` (``raw_return``, ``shaped_return``, ``bits_per_step``, ``length``).
+    Rewards are float32, as SB3 vector envs return them.
+
+    Args:
+        venv: The SB3 vector env (e.g. from ``make_vec_env``); Box actions.
+        alpha: Weight of the bonus.
+        **settings: The other keyword arguments of
+            :class:`~terl_wrappers.TrajectoryEntropyVectorWrapper` (``learning_starts``,
+            ``train_every`` in vector steps, ``batch_size``, ``observation_keys``, ``seed``, ...).
+
+    Raises:
+        TypeError: If the action space is not a Box, the observations cannot be flattened, or a
+            setting is unknown.
+        ValueError: If alpha or a setting is out of range.
+    """
+
+    def __init__(self, venv: VecEnv, alpha: float = 1e-5, **settings: Any) -> None:
+        super().__init__(venv)
+        self.trainer, flattener, normalizer = make_trainer(
+            venv.observation_space, venv.action_space, venv.num_envs, **settings
+        )
+        self._core = BatchedTrajectoryEntropy(
+            self.trainer, flattener, normalizer, venv.num_envs, alpha
+        )
+        self._actions: np.ndarray | None = None
+
+    @property
+    def alpha(self) -> float:
+        """Weight of the bonus; may be changed between steps."""
+        return self._core.alpha
+
+    @alpha.setter
+    def alpha(self, value: float) -> None:
+        self._core.alpha = _validate_alpha(value)
+
+    @property
+    def model(self) -> TrajectoryEntropyModel:
+        """The shared encoder and action predictor."""
+        return self.trainer.model
+
+    @property
+    def frozen(self) -> bool:
+        """Whether the model is frozen (no storing, no training)."""
+        return self._core.frozen
+
+    def freeze(self) -> None:
+        """Stop storing transitions and training."""
+        self._core.frozen = True
+
+    def unfreeze(self) -> None:
+        """Resume storing transitions and training."""
+        self._core.frozen = False
+
+    def reset(self) -> VecEnvObs:
+        """Reset all sub-environments and start new action histories."""
+        obs = self.venv.reset()
+        self._core.begin(self._core.flatten.batch(obs, self.num_envs))
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        """Remember the actions and pass them on."""
+        self._actions = np.asarray(actions)
+        self.venv.step_async(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        """Score the step; rewards become ``r + alpha * log q``."""
+        if not self._core.started or self._actions is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        obs, rewards, dones, infos = self.venv.step_wait()
+        core, n = self._core, self.num_envs
+        continue_flat = core.flatten.batch(obs, n)
+        next_flat = continue_flat
+        done_rows = np.flatnonzero(dones)
+        if done_rows.size:
+            next_flat = continue_flat.copy()
+            for i in done_rows:
+                next_flat[i] = core.flatten(infos[i]["terminal_observation"])
+        raw = np.asarray(rewards, dtype=np.float64)
+        scores = core.step(core.normalize.batch(self._actions), next_flat, raw)
+        stats = core.episode_stats() if done_rows.size else None
+        for i, info in enumerate(infos):
+            info[INFO_RAW_REWARD] = float(raw[i])
+            info[INFO_LOG_Q] = float(scores.log_q[i])
+            info[INFO_BONUS] = float(scores.bonus[i])
+            info[INFO_BITS] = float(scores.bits[i])
+            info[INFO_SKIPPED] = scores.skipped[i]
+        if stats is not None:
+            for i in done_rows:
+                infos[i][INFO_EPISODE] = {
+                    "raw_return": float(stats["raw_return"][i]),
+                    "shaped_return": float(stats["shaped_return"][i]),
+                    "bits_per_step": float(stats["bits_per_step"][i]),
+                    "length": int(stats["length"][i]),
+                }
+            core.begin(continue_flat, np.asarray(dones, dtype=bool))
+        shaped = (raw + scores.bonus).astype(np.float32)
+        return obs, shaped, dones, infos
+
+    def relabel_bonus(
+        self,
+        obs: Any,
+        action: Any,
+        next_obs: Any,
+        prev_action: Any,
+        *,
+        episode_start: Any = None,
+        normalized_actions: bool = False,
+    ) -> np.ndarray:
+        """The bonus of stored transitions with the current model.
+
+        See :func:`terl_wrappers.relabel.relabel_bonus` for the arguments.
+        """
+        return self._core.relabel_bonus(
+            obs,
+            action,
+            next_obs,
+            prev_action,
+            episode_start=episode_start,
+            normalized_actions=normalized_actions,
+        )
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the shared model and its optimizer to ``path`` atomically (single-env format)."""
+        return self.trainer.save(path)
+
+    def load(self, path: str | os.PathLike[str]) -> None:
+        """Load a model file written by :meth:`save` or by either Gymnasium TERL wrapper."""
+        self.trainer.load(path)
+        self._core.invalidate_latents()
+
+
+def find_terl_vec_env(venv: VecEnv) -> TerlVecEnvWrapper | None:
+    """The :class:`TerlVecEnvWrapper` in a chain of SB3 ``VecEnvWrapper``s, if there is one."""
+    while True:
+        if isinstance(venv, TerlVecEnvWrapper):
+            return venv
+        if not isinstance(venv, VecEnvWrapper):
+            return None
+        venv = venv.venv
+
+
+class TerlReplayBuffer(ReplayBuffer):
+    """An SB3 replay buffer whose sampled rewards are ``r + alpha * log q`` of the current model.
+
+    It stores the raw reward (``info["terl_raw_reward"]``), the previous action and whether the
+    step began an episode, and recomputes the bonus of every sampled batch with
+    :meth:`TerlVecEnvWrapper.relabel_bonus` (the paper recomputes ``r*`` at update time). Use it
+    with ``replay_buffer_class=TerlReplayBuffer`` and pass :class:`TerlCallback` to ``learn()``,
+    which connects the buffer to the env's :class:`TerlVecEnvWrapper` (or call :meth:`attach`).
+
+    Box observations only (SB3's ``ReplayBuffer``); ``optimize_memory_usage`` is not supported.
+    The observations TERL scored must be the stored ones: no ``VecNormalize`` between the agent
+    and the TERL wrapper.
+
+    Args:
+        buffer_size: Transitions per sub-environment.
+        observation_space: The observation space.
+        action_space: The action space.
+        device: Torch device of the samples.
+        n_envs: Sub-environments.
+        optimize_memory_usage: Must be False.
+        handle_timeout_termination: As SB3's ``ReplayBuffer``.
+
+    Raises:
+        ValueError: If ``optimize_memory_usage`` is set.
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: gym.spaces.Space,
+        action_space: gym.spaces.Space,
+        device: torch.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+    ) -> None:
+        if optimize_memory_usage:
+            raise ValueError("TerlReplayBuffer does not support optimize_memory_usage=True")
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            device=device,
+            n_envs=n_envs,
+            optimize_memory_usage=False,
+            handle_timeout_termination=handle_timeout_termination,
+        )
+        self.raw_rewards = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
+        self.prev_actions = np.zeros_like(self.actions)
+        self.episode_starts = np.zeros((self.buffer_size, self.n_envs), dtype=bool)
+        self._last_action = np.zeros((self.n_envs, self.action_dim), dtype=self.actions.dtype)
+        self._starting = np.ones(self.n_envs, dtype=bool)
+        self.terl: TerlVecEnvWrapper | None = None
+
+    def attach(self, terl: TerlVecEnvWrapper) -> None:
+        """Use ``terl``'s model, spaces and alpha to relabel sampled batches."""
+        self.terl = terl
+
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """Store a step of all sub-environments with its raw reward and previous action."""
+        try:
+            raw = [info[INFO_RAW_REWARD] for info in infos]
+        except KeyError as err:
+            raise KeyError(
+                f"TerlReplayBuffer needs info[{INFO_RAW_REWARD!r}]: collect with a TERL-wrapped "
+                "env (TerlVecEnvWrapper)"
+            ) from err
+        self.raw_rewards[self.pos] = raw
+        self.prev_actions[self.pos] = self._last_action
+        self.episode_starts[self.pos] = self._starting
+        self._last_action = np.asarray(action).reshape(self.n_envs, self.action_dim).copy()
+        self._starting = np.asarray(done, dtype=bool).copy()
+        super().add(obs, next_obs, action, reward, done, infos)
+
+    def _get_samples(
+        self, batch_inds: np.ndarray, env: VecNormalize | None = None
+    ) -> ReplayBufferSamples:
+        if self.terl is None:
+            raise RuntimeError(
+                "TerlReplayBuffer is not connected to a TERL env: pass TerlCallback() to learn() "
+                "or call replay_buffer.attach(terl_vec_env)"
+            )
+        # NumPy's global generator, as SB3's buffers use it: SB3's set_random_seed seeds it.
+        env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))  # noqa: NPY002
+        obs = self.observations[batch_inds, env_indices]
+        next_obs = self.next_observations[batch_inds, env_indices]
+        actions = self.actions[batch_inds, env_indices]
+        bonus = self.terl.relabel_bonus(
+            obs,
+            actions,
+            next_obs,
+            self.prev_actions[batch_inds, env_indices],
+            episode_start=self.episode_starts[batch_inds, env_indices],
+            normalized_actions=True,
+        )
+        rewards = (self.raw_rewards[batch_inds, env_indices] + bonus).astype(np.float32)
+        not_timeout = 1.0 - self.timeouts[batch_inds, env_indices]
+        data = (
+            self._normalize_obs(obs, env),
+            actions,
+            self._normalize_obs(next_obs, env),
+            (self.dones[batch_inds, env_indices] * not_timeout).reshape(-1, 1),
+            self._normalize_reward(rewards.reshape(-1, 1), env),
+        )
+        return ReplayBufferSamples(*tuple(map(self.to_torch, data)))
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The env is not part of a saved buffer; attach it again after loading.
+        state = self.__dict__.copy()
+        state["terl"] = None
+        return state
+
+
+class TerlCallback(BaseCallback):
+    """Logs TERL's returns next to SB3's and connects a :class:`TerlReplayBuffer` to the env.
+
+    On each finished episode (``info["terl_episode"]``, from :class:`TerlVecEnvWrapper` or from
+    ``TrajectoryEntropyWrapper`` inside ``make_vec_env``), the means over the last
+    ``stats_window_size`` episodes go to the logger as ``terl/ep_raw_return_mean``,
+    ``terl/ep_shaped_return_mean`` and ``terl/ep_bits_per_step_mean``; with a
+    :class:`TerlVecEnvWrapper`, also ``terl/model_updates`` and ``terl/model_loss``.
+    ``rollout/ep_rew_mean`` is whatever SB3's Monitor saw: with ``make_vec_env`` the raw return.
+
+    Args:
+        stats_window_size: Episodes averaged (SB3's default, 100).
+        verbose: SB3's verbosity.
+
+    Raises:
+        RuntimeError: At training start, if the model uses a :class:`TerlReplayBuffer` but its
+            env has no :class:`TerlVecEnvWrapper`.
+    """
+
+    def __init__(self, stats_window_size: int = 100, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self._episodes: deque[dict[str, float]] = deque(maxlen=stats_window_size)
+        self._terl: TerlVecEnvWrapper | None = None
+
+    def _on_training_start(self) -> None:
+        self._terl = find_terl_vec_env(self.training_env)
+        buffer = getattr(self.model, "replay_buffer", None)
+        if isinstance(buffer, TerlReplayBuffer):
+            if self._terl is None:
+                raise RuntimeError(
+                    "TerlReplayBuffer relabels with a TerlVecEnvWrapper's model, but the "
+                    "training env has none: wrap it with TerlVecEnvWrapper"
+                )
+            buffer.attach(self._terl)
+
+    def _on_step(self) -> bool:
+        finished = [info[INFO_EPISODE] for info in self.locals["infos"] if INFO_EPISODE in info]
+        if finished:
+            self._episodes.extend(finished)
+            for key in ("raw_return", "shaped_return", "bits_per_step"):
+                values = [episode[key] for episode in self._episodes]
+                self.logger.record(f"terl/ep_{key}_mean", float(np.mean(values)))
+            if self._terl is not None:
+                self.logger.record("terl/model_updates", self._terl.trainer.num_updates)
+                self.logger.record("terl/model_loss", self._terl.trainer.last_loss)
+        return True
