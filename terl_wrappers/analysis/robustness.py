@@ -46,17 +46,18 @@ from terl_wrappers.envs import make_env
 from terl_wrappers.rl.common import ActionScaler, evaluate, load_policy
 from terl_wrappers.wrappers.perturbations import ActionNoise, MassScale, ObservationNoise
 
-#: The paper's grids: body mass scale, action-noise sigma (relative to half the action range)
-#: and observation-noise sigma (absolute).
 MASS_SCALES: tuple[float, ...] = (0.5, 0.75, 1.25, 1.5)
+"""The paper's body mass scales."""
 ACTION_NOISE_SIGMAS: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3)
+"""The paper's action-noise sigmas, relative to half the action range."""
 OBSERVATION_NOISE_SIGMAS: tuple[float, ...] = (0.02, 0.04, 0.06, 0.08, 0.1)
-#: Perturbation name -> the paper's levels.
+"""The paper's observation-noise sigmas, absolute (in the observation's units)."""
 PAPER_GRIDS: dict[str, tuple[float, ...]] = {
     "mass": MASS_SCALES,
     "action_noise": ACTION_NOISE_SIGMAS,
     "obs_noise": OBSERVATION_NOISE_SIGMAS,
 }
+"""Perturbation name (``mass``, ``action_noise``, ``obs_noise``) -> the paper's levels."""
 #: The level at which each perturbation is no perturbation (where the baseline is plotted).
 IDENTITY_LEVELS: dict[str, float] = {"mass": 1.0, "action_noise": 0.0, "obs_noise": 0.0}
 #: ``perturbation`` and ``level`` of the unperturbed rows.

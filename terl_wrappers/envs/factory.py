@@ -38,7 +38,6 @@ class TaskInfo:
     alpha: float
 
 
-#: The paper's DMC tasks, by short name.
 PAPER_DMC_TASKS: dict[str, TaskInfo] = {
     "hopper-stand": TaskInfo("dm_control/hopper-stand-v0", 15, 4, 1e-5),
     "walker-walk": TaskInfo("dm_control/walker-walk-v0", 24, 6, 1e-4),
@@ -46,6 +45,7 @@ PAPER_DMC_TASKS: dict[str, TaskInfo] = {
     "humanoid-walk": TaskInfo("dm_control/humanoid-walk-v0", 67, 21, 1e-5),
     "quadruped-walk": TaskInfo("dm_control/quadruped-walk-v0", 78, 12, 1e-5),
 }
+"""The paper's five DeepMind Control tasks by short name, with their sizes and alpha."""
 
 
 def paper_alpha(env_id: str) -> float:

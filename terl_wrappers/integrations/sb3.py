@@ -219,6 +219,13 @@ class TerlReplayBuffer(ReplayBuffer):
 
     Raises:
         ValueError: If ``optimize_memory_usage`` is set.
+
+    Attributes:
+        raw_rewards: The inner env's rewards (``info["terl_raw_reward"]``), per slot and env.
+        prev_actions: The sub-env's action stored before each one (meaningless where
+            ``episode_starts`` is set: the predictor then reads a zero action).
+        episode_starts: Whether each stored transition is the first of its episode.
+        terl: The attached TERL vector env wrapper, or ``None`` before :meth:`attach`.
     """
 
     def __init__(

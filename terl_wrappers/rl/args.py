@@ -98,5 +98,6 @@ class SACArgs:
             raise ValueError("--max-episode-steps must be positive")
 
     def default_run_name(self, script: str) -> str:
+        """``<task>__<script>__seed<seed>``, e.g. ``walker-walk__sac_terl__seed1``."""
         task = self.env_id.split("/")[-1].removesuffix("-v0")
         return f"{task}__{script}__seed{self.seed}"

@@ -33,6 +33,11 @@ class ActionScaler:
     Raises:
         TypeError: If the space is not a Box.
         ValueError: If a bound is infinite.
+
+    Attributes:
+        dim: Number of action values (the product of the space's shape).
+        shape: The action space's shape.
+        dtype: The action space's dtype, which :meth:`to_env` returns.
     """
 
     def __init__(self, space: gym.Space[Any]) -> None:
@@ -75,6 +80,10 @@ class Policy(nn.Module):
         encoder: Maps the flat state to the actor's input (TERL: ``z = e(s)``); ``None`` for SAC.
             A stochastic encoder (RPC's) has a ``sample`` method, used when acting
             stochastically; calling it gives the mean, used when acting deterministically.
+
+    Attributes:
+        actor: The actor head.
+        encoder: The encoder, or ``nn.Identity()`` when there is none.
     """
 
     def __init__(self, actor: SquashedGaussianActor, encoder: nn.Module | None = None) -> None:
@@ -171,7 +180,15 @@ def load_policy(path: str | os.PathLike[str]) -> tuple[Policy, dict[str, Any]]:
 
 @dataclass
 class EvalResult:
-    """Evaluation episodes: returns and the trajectories the analysis tools read."""
+    """Evaluation episodes: returns and the trajectories the analysis tools read.
+
+    Attributes:
+        returns: Return of each episode, shape ``(episodes,)``.
+        lengths: Steps of each episode, shape ``(episodes,)``.
+        states: The states the actions were chosen on, all episodes concatenated, ``(N, obs_dim)``.
+        actions: The actions sent to the env (its scale), ``(N, action_dim)``.
+        rewards: The rewards received, ``(N,)``.
+    """
 
     returns: np.ndarray
     lengths: np.ndarray
@@ -181,6 +198,7 @@ class EvalResult:
 
     @property
     def mean_return(self) -> float:
+        """Mean return over the episodes."""
         return float(self.returns.mean())
 
     def save(self, path: str | os.PathLike[str]) -> Path:

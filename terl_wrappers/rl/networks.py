@@ -24,6 +24,10 @@ class SquashedGaussianActor(nn.Module):
         log_std_min: Lower bound of the log standard deviation (the paper: -10).
         log_std_max: Upper bound of the log standard deviation (the paper: 2).
         hidden_layers: Number of hidden layers (SAC and TERL: 2; RPC's head on z: 0, linear).
+
+    Attributes:
+        config: The constructor's arguments, saved with the policy to rebuild it.
+        net: The MLP from the input to the mean and raw log std.
     """
 
     def __init__(
@@ -88,6 +92,11 @@ class GaussianEncoder(nn.Module):
         hidden_dim: Width of the two hidden layers.
         std_min: Smallest standard deviation (RPC: 0.1).
         std_max: Largest standard deviation (RPC: 10).
+
+    Attributes:
+        config: The constructor's arguments, saved with the policy to rebuild it.
+        net: The MLP from the state to the mean and raw log std of ``z``.
+        log_std_bounds: ``(log std_min, log std_max)``.
     """
 
     def __init__(
@@ -117,6 +126,7 @@ class GaussianEncoder(nn.Module):
         return mean, squash_log_std(raw, *self.log_std_bounds).exp()
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """The mean of ``e(z | s)``, what a deterministic policy acts on."""
         return self.distribution(obs)[0]
 
     def sample(self, obs: torch.Tensor) -> torch.Tensor:
@@ -164,6 +174,12 @@ class TwinQ(nn.Module):
         action_dim: Size of the normalized action.
         hidden_dim: Width of the two hidden layers.
         num_critics: Ensemble size (2 for SAC).
+
+    Attributes:
+        num_critics: Ensemble size.
+        config: The constructor's arguments.
+        weights: Per layer, the members' stacked weights, ``(num_critics, d_in, d_out)``.
+        biases: Per layer, the members' stacked biases, ``(num_critics, 1, d_out)``.
     """
 
     def __init__(

@@ -13,6 +13,14 @@ class Batch(NamedTuple):
 
     ``prev_action`` is ``a_{t-1}`` (zeros at an episode's first step), which TERL's predictor
     reads; ``terminated`` is 1.0 only for true terminations, so time-limit ends bootstrap.
+
+    Attributes:
+        obs: States ``s_t``, ``(B, obs_dim)``.
+        action: Actions ``a_t``, ``(B, action_dim)``.
+        reward: Rewards ``r_t``, ``(B,)``.
+        next_obs: Next states ``s_{t+1}``, ``(B, obs_dim)``.
+        terminated: 1.0 where the episode terminated at ``s_{t+1}``, else 0.0, ``(B,)``.
+        prev_action: Previous actions ``a_{t-1}``, ``(B, action_dim)``.
     """
 
     obs: torch.Tensor
@@ -36,6 +44,12 @@ class ReplayBuffer:
         capacity: Transitions kept; the oldest are overwritten.
         device: Where the tensors live and batches are sampled.
         seed: Seed of the sampling generator (its state is part of :meth:`state_dict`).
+
+    Attributes:
+        capacity: Transitions kept.
+        device: Where the tensors live.
+        size: Transitions stored now (at most ``capacity``).
+        cursor: Index the next transition is written to.
     """
 
     _FIELDS = ("obs", "action", "reward", "next_obs", "terminated", "prev_action")

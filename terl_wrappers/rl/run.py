@@ -27,6 +27,13 @@ class RunFolder:
     Raises:
         FileExistsError: If the folder holds a run and ``resume`` is not set.
         FileNotFoundError: If ``resume`` is set and there is no checkpoint.
+
+    Attributes:
+        path: The run's folder.
+        checkpoint: ``path / "checkpoint.pt"``.
+        model: ``path / "model.pt"``.
+        trajectories: ``path / "eval_trajectories.npz"``.
+        summary: ``path / "summary.json"``.
     """
 
     def __init__(self, args: SACArgs, script: str) -> None:
@@ -74,6 +81,12 @@ class RunLogger:
 
     On resume, events from the interrupted run past the checkpoint's step are purged, so the
     logs read as one uninterrupted run.
+
+    Attributes:
+        writer: The TensorBoard ``SummaryWriter`` of the run's folder.
+        progress: The tqdm progress bar over environment steps.
+        last_return: Raw return of the last finished training episode (NaN before the first).
+        last_eval: Mean return of the last evaluation (NaN before the first).
     """
 
     def __init__(self, folder: RunFolder, args: SACArgs, start_step: int, resumed: bool) -> None:
@@ -101,10 +114,12 @@ class RunLogger:
             self.writer.add_scalar(name, float(value), step)
 
     def episode(self, step: int, raw_return: float, length: int) -> None:
+        """Log a finished training episode's raw return and length."""
         self.last_return = raw_return
         self.scalars(step, {"charts/episodic_return": raw_return, "charts/episodic_length": length})
 
     def sps(self, step: int) -> float:
+        """Log and return the environment steps per second since the run (or resume) started."""
         t0, s0 = self._sps_start
         sps = (step - s0) / max(time.perf_counter() - t0, 1e-9)
         self.scalars(step, {"charts/SPS": sps})
@@ -117,6 +132,7 @@ class RunLogger:
         return sps
 
     def evaluation(self, step: int, returns: np.ndarray) -> None:
+        """Log an evaluation's mean and standard deviation of returns, and print them."""
         self.last_eval = float(returns.mean())
         self.scalars(step, {"eval/return": returns.mean(), "eval/return_std": returns.std()})
         self.progress.write(
@@ -124,5 +140,6 @@ class RunLogger:
         )
 
     def close(self) -> None:
+        """Close the progress bar and flush the TensorBoard logs."""
         self.progress.close()
         self.writer.close()

@@ -38,6 +38,10 @@ class CompressionCost:
         codec: ``"lz4"``, ``"zlib"`` or ``"bz2"``.
         scale: Quantization ``q(x) = floor(scale * x)``; the original uses 100.
 
+    Attributes:
+        codec: The compressor's name.
+        scale: The quantization factor.
+
     Example:
         >>> import numpy as np
         >>> cost = CompressionCost("lz4")

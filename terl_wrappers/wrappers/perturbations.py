@@ -330,6 +330,10 @@ class ActionNoise(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorAr
         TypeError: If the action space is not a Box or ``sigma`` is not a number.
         ValueError: If ``sigma`` is negative or not finite, or a bound is infinite.
 
+    Attributes:
+        last_noise: The noise added to the last action, after clipping, in the action's units
+            (zeros before the first step).
+
     Example:
         >>> import gymnasium as gym
         >>> import numpy as np

@@ -343,6 +343,11 @@ class TrajectoryEntropyVectorWrapper(VectorWrapper):
         TypeError: If the action space is not a Box or the observations cannot be flattened.
         ValueError: If alpha or a training setting is out of range.
 
+    Attributes:
+        trainer: The :class:`~terl_wrappers.OnlineEntropyTrainer` shared by all sub-envs: the
+            model, its optimizer and the replay.
+        autoreset_mode: The inner vector env's autoreset mode, read from its metadata.
+
     Example:
         >>> import gymnasium as gym
         >>> from terl_wrappers import TrajectoryEntropyVectorWrapper
