@@ -15,6 +15,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from terl_wrappers.experiments.state import SweepError
+
 #: Exit status for bad inputs (missing files, bad values), as argparse uses for bad arguments.
 EXIT_USAGE = 2
 
@@ -442,6 +444,246 @@ def _video(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_sweep(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "sweep",
+        help="a grid of training runs (methods x tasks x seeds) on a local pool or Ray",
+        formatter_class=_formatter,
+        description=(
+            "Train every run of a sweep file (TOML: methods, tasks, seeds, the scripts' flags,\n"
+            "per-task overrides, evaluation grids), see where it stands, and turn the finished\n"
+            "runs into the paper's tables and figures. The output directory (the file's\n"
+            "output_dir, or --output-dir) gets runs/, logs/, report/ and sweep_state.json.\n\n"
+            "A stopped sweep continues where it stopped: finished runs are skipped,\n"
+            "interrupted ones resume from their checkpoints, failed ones are retried up to\n"
+            "max_attempts times and then recorded as failed with their error."
+        ),
+        epilog=(
+            "examples:\n"
+            "  terl sweep run sweeps/small.toml                 # local pool, all cores\n"
+            "  terl sweep run sweeps/paper.toml --backend ray --address auto\n"
+            "  terl sweep status sweeps/small.toml\n"
+            "  terl sweep report sweeps/small.toml              # report/README.md"
+        ),
+    )
+    actions = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+
+    def common(q: argparse.ArgumentParser) -> None:
+        q.add_argument("sweep", help="the sweep file (TOML), e.g. sweeps/small.toml")
+        q.add_argument("--output-dir", help="instead of the file's output_dir")
+
+    def backend(q: argparse.ArgumentParser) -> None:
+        q.add_argument(
+            "--backend", choices=("local", "ray"), default="local", help="(default: local)"
+        )
+        q.add_argument(
+            "--jobs", type=int, help="local: jobs at a time (default: cores // resources.cpus)"
+        )
+        q.add_argument("--address", help="ray: cluster address (auto, HOST:6379, ray://HOST:10001)")
+        q.add_argument("--ray-cpus", type=int, help="ray without --address: CPUs of local Ray")
+        q.add_argument("--max-attempts", type=int, help="instead of the file's max_attempts")
+        q.add_argument("--retry-failed", action="store_true", help="give failed jobs new attempts")
+        q.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+    q = actions.add_parser(
+        "run",
+        help="train every run that is not finished",
+        formatter_class=_formatter,
+        description=(
+            "Start, resume or skip each run of the grid; exit status 1 if a run failed for\n"
+            "good (terl sweep status shows why)."
+        ),
+    )
+    common(q)
+    backend(q)
+    q.add_argument("--scripts-dir", help="the scripts' folder (default: the checkout's)")
+    q.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    q.set_defaults(handler=_sweep_run)
+
+    q = actions.add_parser(
+        "status",
+        help="how many runs are done, running, pending or failed, and the errors",
+        formatter_class=_formatter,
+        description="Read the sweep's state and run folders; runs nothing.",
+    )
+    common(q)
+    q.add_argument("--json", action="store_true", help="one JSON object per run instead")
+    q.set_defaults(handler=_sweep_status)
+
+    q = actions.add_parser(
+        "report",
+        help="evaluate finished runs (robustness, compression); the paper's tables, figures",
+        formatter_class=_formatter,
+        description=(
+            "Run the robustness and compression evaluations of every finished run (one job\n"
+            "per run on the backend; done ones are kept), merge them, and write tables.md,\n"
+            "the figures and README.md into <output_dir>/report/."
+        ),
+    )
+    common(q)
+    backend(q)
+    q.set_defaults(handler=_sweep_report)
+
+
+def _sweep_spec(args: argparse.Namespace) -> Any:
+    import dataclasses
+
+    from terl_wrappers.experiments import load_sweep
+
+    spec = load_sweep(args.sweep)
+    changes: dict[str, Any] = {}
+    if args.output_dir is not None:
+        changes["output_dir"] = Path(args.output_dir)
+    if getattr(args, "max_attempts", None) is not None:
+        if args.max_attempts < 1:
+            raise ValueError("--max-attempts must be positive")
+        changes["max_attempts"] = args.max_attempts
+    return dataclasses.replace(spec, **changes)
+
+
+def _sweep_backend(args: argparse.Namespace, cpus: int) -> Any:
+    from terl_wrappers.experiments import LocalBackend, RayBackend
+
+    if args.backend == "local":
+        if args.address is not None or args.ray_cpus is not None:
+            raise ValueError("--address and --ray-cpus are options of --backend ray")
+        return LocalBackend(jobs=args.jobs, cpus=cpus)
+    if args.jobs is not None:
+        raise ValueError("--jobs is an option of --backend local (Ray schedules by resources)")
+    try:
+        return RayBackend(address=args.address, num_cpus=args.ray_cpus)
+    except ImportError as err:
+        raise ValueError(str(err)) from err
+
+
+def _sweep_run(args: argparse.Namespace) -> int:
+    import shlex
+
+    from terl_wrappers.experiments import find_scripts_dir, run_sweep
+    from terl_wrappers.experiments.runner import run_job_plan
+
+    spec = _sweep_spec(args)
+    if args.dry_run:
+        folder = find_scripts_dir(args.scripts_dir or spec.scripts_dir)
+        for run in spec.runs():
+            command = run_job_plan(spec, run, folder).job.command()
+            done = (spec.runs_dir / run.name / "summary.json").is_file()
+            resumes = not done and (spec.runs_dir / run.name / "checkpoint.pt").is_file()
+            note = "done, skipped" if done else ("resumes" if resumes else "starts")
+            print(f"# {run.name}: {note}\n{shlex.join(command + ['--resume'] * resumes)}")
+        return 0
+    backend = _sweep_backend(args, spec.cpus)
+    try:
+        result = run_sweep(
+            spec,
+            backend,
+            scripts_dir=args.scripts_dir,
+            retry_failed=args.retry_failed,
+            progress=not args.no_progress,
+            argv=args.argv,
+        )
+    finally:
+        backend.close()
+    total = len(result.done) + len(result.skipped) + len(result.failed)
+    print(
+        f"sweep {spec.name}: {len(result.done)} run(s) trained now, {len(result.skipped)} "
+        f"already done, {len(result.failed)} failed, of {total}; runs in {spec.runs_dir}"
+    )
+    if result.failed:
+        print(f"failed: {', '.join(result.failed)} (terl sweep status {args.sweep})")
+    return 0 if result.ok else 1
+
+
+def _sweep_status(args: argparse.Namespace) -> int:
+    import json
+
+    from terl_wrappers.analysis.runs import method_label, task_name
+    from terl_wrappers.experiments import SweepState
+    from terl_wrappers.experiments.runner import sweep_status
+    from terl_wrappers.experiments.state import STATUSES, driver_active
+
+    spec = _sweep_spec(args)
+    active = driver_active(spec.output_dir)
+    rows = sweep_status(
+        spec, SweepState.load(spec.state_path, sweep=spec.name), driver_running=active
+    )
+    if args.json:
+        for row in rows:
+            record = {
+                "run": row.run.name,
+                "method": row.run.method,
+                "env_id": row.run.env_id,
+                "seed": row.run.seed,
+                "status": row.status,
+                "attempts": row.attempts,
+                "failures": row.failures,
+                "error": row.error,
+                "evaluation": row.evaluation,
+                "seconds": row.seconds,
+                "settings_changed": row.settings_changed,
+            }
+            print(json.dumps(record))
+        return 0
+    counts = {s: sum(r.status == s for r in rows) for s in STATUSES}
+    evaluated = sum(r.evaluation == "done" for r in rows)
+    driver = "a driver is running" if active else "no driver running"
+    print(
+        f"sweep {spec.name} ({spec.output_dir}, {driver}): {len(rows)} runs: "
+        + ", ".join(f"{n} {s}" for s, n in counts.items())
+        + f"; {evaluated} evaluated for the report"
+    )
+    width = max(len(task_name(t)) for t in spec.tasks) + 2
+    header = "".join(f"{method_label(m):>12}" for m in spec.methods)
+    print(f"\n{'done/seeds':<{width}}{header}")
+    for env_id in spec.tasks:
+        cells = []
+        for method in spec.methods:
+            of = [r for r in rows if r.run.env_id == env_id and r.run.method == method]
+            cells.append(f"{sum(r.status == 'done' for r in of)}/{len(of):<3}".rjust(12))
+        print(f"{task_name(env_id):<{width}}{''.join(cells)}")
+    for done, note in (
+        (True, "are kept as they are (delete a run's folder to train it again)"),
+        (False, "continue with the new flags"),
+    ):
+        changed = [r.run.name for r in rows if r.settings_changed and (r.status == "done") == done]
+        if changed:
+            print(
+                f"\n{len(changed)} {'finished' if done else 'unfinished'} run(s) last ran with "
+                f"other flags than the sweep file gives now and {note}: " + ", ".join(changed)
+            )
+    troubled = [r for r in rows if r.failures and r.status != "done"]
+    if troubled:
+        print("\nfailures:")
+    for row in troubled:
+        last = (row.error or "").strip().splitlines()
+        print(
+            f"  {row.run.name}: {row.status}, {row.failures} failed attempt(s): "
+            f"{last[-1] if last else ''}\n    log: {spec.logs_dir / (row.run.name + '.log')}"
+        )
+    return 0
+
+
+def _sweep_report(args: argparse.Namespace) -> int:
+    from terl_wrappers.experiments import build_report
+
+    spec = _sweep_spec(args)
+    backend = _sweep_backend(args, 1)
+    try:
+        readme, result = build_report(
+            spec,
+            backend,
+            progress=not args.no_progress,
+            argv=args.argv,
+            retry_failed=args.retry_failed,
+        )
+    finally:
+        backend.close()
+    print(readme)
+    if result.failed:
+        print(f"evaluation failed for: {', '.join(result.failed)}", file=sys.stderr)
+    return 0 if result.ok else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``terl`` argument parser (every subcommand)."""
     parser = argparse.ArgumentParser(
@@ -459,6 +701,8 @@ def build_parser() -> argparse.ArgumentParser:
             "  terl plot learning runs/ -o figures/learning_curves\n"
             "  terl plot robustness results/robustness.csv -o figures/robustness\n"
             "  terl video runs/walker-walk__sac_terl__seed1 -o figures/terl_walker.mp4\n"
+            "a whole grid, trained and reported (the sweep file names methods, tasks, seeds):\n"
+            "  terl sweep run sweeps/small.toml && terl sweep report sweeps/small.toml\n"
             "terl COMMAND --help explains each command's inputs and outputs."
         ),
     )
@@ -468,6 +712,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plot(sub)
     _add_tables(sub)
     _add_video(sub)
+    _add_sweep(sub)
     return parser
 
 
@@ -479,9 +724,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     try:
         return int(args.handler(args))
-    except (FileNotFoundError, ValueError) as err:
+    except (FileNotFoundError, ValueError, SweepError) as err:
         print(f"terl {args.command}: error: {err}", file=sys.stderr)
         return EXIT_USAGE
 

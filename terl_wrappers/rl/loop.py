@@ -151,10 +151,12 @@ def train(
                     np_rng=np_rng,
                 )
                 next_checkpoint = _next_multiple(step, args.checkpoint_every)
-    log.close()
-    if result is None:  # resumed from a checkpoint at the very end: evaluate once more
+    if result is None:  # resumed at or past --total-timesteps (it was lowered): evaluate now
         result = evaluate(policy, eval_env, scaler, args.eval_episodes, seed=EVAL_SEED)
         extra = evaluation_scalars(result) if evaluation_scalars else {}
+        log.evaluation(start_step, result.returns)
+        log.scalars(start_step, extra)
+    log.close()
     return result, extra
 
 

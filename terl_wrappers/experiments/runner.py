@@ -1,0 +1,319 @@
+"""The sweep's driver: which runs to start, resume or skip, retries, and the state file.
+
+``run_sweep`` turns every run of a sweep into a job:
+
+* a run whose folder holds ``summary.json`` is finished and skipped;
+* a run whose folder holds ``checkpoint.pt`` continues from it (``--resume``);
+* any other run starts afresh (a folder left without a checkpoint is emptied first: it holds
+  only logs of steps that a restart repeats).
+
+A job that fails is started again (resuming from its last checkpoint) until it has failed
+``max_attempts`` times; a usage error (exit status 2: a flag the script does not know) is not
+retried. Every attempt, with the last lines of its output, is in the state file
+(:mod:`terl_wrappers.experiments.state`); a failed run stays in the grid as ``failed`` until a
+later ``run_sweep(..., retry_failed=True)`` gives it new attempts.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import shutil
+import sys
+from collections import deque
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from tqdm import tqdm
+
+from terl_wrappers.experiments.backends import FORWARDED_ENV, Job, Outcome, find_scripts_dir
+from terl_wrappers.experiments.spec import RunSpec, SweepSpec
+from terl_wrappers.experiments.state import SweepState, driver_lock
+
+#: Exit status of a command-line usage error (argparse and tyro); not worth retrying.
+USAGE_ERROR = 2
+SUMMARY = "summary.json"
+CHECKPOINT = "checkpoint.pt"
+
+
+class Backend(Protocol):
+    """What the driver needs of a backend (:class:`LocalBackend`, :class:`RayBackend`)."""
+
+    name: str
+
+    @property
+    def capacity(self) -> float: ...
+
+    def submit(self, job: Job) -> Future[Outcome]: ...
+
+    def stop(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+@dataclass
+class JobPlan:
+    """A job, and how to prepare it before each attempt and tell whether it is finished.
+
+    Attributes:
+        job: The job (the first attempt's command).
+        is_done: Before the sweep starts it: whether it is finished already.
+        prepare: Before each attempt: the attempt's job and whether it resumes.
+        produced: After an attempt that exited with status 0: whether its results are there.
+    """
+
+    job: Job
+    is_done: Callable[[], bool]
+    prepare: Callable[[], tuple[Job, bool]]
+    produced: Callable[[], bool] | None = None
+
+    def succeeded(self) -> bool:
+        return (self.produced or self.is_done)()
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """Names of the jobs by what happened to them in one :func:`run_jobs`.
+
+    Attributes:
+        done: Finished by this call.
+        skipped: Finished before it.
+        failed: Failed for good (out of attempts, or a usage error), now or before.
+    """
+
+    done: list[str]
+    skipped: list[str]
+    failed: list[str]
+
+    @property
+    def ok(self) -> bool:
+        """Whether no job failed for good."""
+        return not self.failed
+
+
+def forwarded_env() -> dict[str, str]:
+    """The driver's settings that every job needs too (rendering backend, offline Menagerie)."""
+    return {name: os.environ[name] for name in FORWARDED_ENV if name in os.environ}
+
+
+def run_job_plan(spec: SweepSpec, run: RunSpec, scripts_dir: Path) -> JobPlan:
+    """The training job of one run (resumes from a checkpoint, cleans a folder without one)."""
+    runs_dir = spec.runs_dir.resolve()
+    folder = runs_dir / run.name
+    script = f"{run.method}.py"
+    if not (scripts_dir / script).is_file():
+        raise FileNotFoundError(
+            f"method {run.method!r}: no script {scripts_dir / script} (methods are the file "
+            f"names in {scripts_dir})"
+        )
+
+    def job(resume: bool) -> Job:
+        return Job(
+            section="runs",
+            name=run.name,
+            args=tuple(run.flags(runs_dir, resume=resume, threads=spec.cpus)),
+            log=spec.logs_dir.resolve() / f"{run.name}.log",
+            script=script,
+            scripts_dir=scripts_dir,
+            cpus=spec.cpus,
+            gpus=spec.gpus,
+            env=forwarded_env(),
+        )
+
+    def prepare() -> tuple[Job, bool]:
+        resume = (folder / CHECKPOINT).is_file()
+        if not resume and folder.is_dir():
+            shutil.rmtree(folder)
+        return job(resume), resume
+
+    return JobPlan(job(False), lambda: (folder / SUMMARY).is_file(), prepare)
+
+
+def run_jobs(
+    plans: Sequence[JobPlan],
+    state: SweepState,
+    backend: Backend,
+    *,
+    max_attempts: int,
+    retry_failed: bool = False,
+    progress: bool = True,
+    desc: str = "runs",
+) -> SweepResult:
+    """Run the jobs that are not done through ``backend``, recording every attempt in ``state``.
+
+    On ``KeyboardInterrupt`` the running jobs are stopped, recorded as interrupted (they resume
+    on the next call) and the interrupt is raised again.
+    """
+    skipped, done, failed = [], [], []
+    todo: deque[JobPlan] = deque()
+    for plan in plans:
+        section, name = plan.job.section, plan.job.name
+        if plan.is_done():
+            if state.status(section, name) != "done":
+                state.set_status(section, name, "done")
+            skipped.append(name)
+        elif state.status(section, name) == "failed" and not retry_failed:
+            failed.append(name)
+        else:
+            if state.status(section, name) == "failed":
+                state.reset(section, name)
+            todo.append(plan)
+    in_flight: dict[Future[Outcome], JobPlan] = {}
+    bar = tqdm(total=len(todo), desc=desc, unit="job", disable=not progress, dynamic_ncols=True)
+    try:
+        while todo or in_flight:
+            while todo and len(in_flight) < backend.capacity:
+                plan = todo.popleft()
+                job, resumed = plan.prepare()
+                state.start(job.section, job.name, job.command(), resumed=resumed)
+                in_flight[backend.submit(job)] = plan
+            finished, _ = wait(in_flight, return_when=FIRST_COMPLETED)
+            for future in finished:
+                plan = in_flight.pop(future)
+                section, name = plan.job.section, plan.job.name
+                try:
+                    outcome = future.result()
+                except Exception as err:  # the backend could not run it (e.g. a lost Ray node)
+                    outcome = Outcome(-1, 0.0, f"{type(err).__name__}: {err}")
+                if outcome.ok and plan.succeeded():
+                    state.finish(section, name, "done", returncode=0)
+                    done.append(name)
+                    bar.update()
+                    continue
+                error = outcome.error or ""
+                if outcome.ok:
+                    error = f"exited with status 0 but is not finished\n{error}".rstrip()
+                usage = outcome.returncode == USAGE_ERROR
+                final = usage or state.failures(section, name) + 1 >= max_attempts
+                state.finish(
+                    section,
+                    name,
+                    "failed",
+                    returncode=outcome.returncode,
+                    error=error,
+                    final=final,
+                )
+                last = error.strip().splitlines()[-1] if error.strip() else ""
+                verdict = "gave up" if final else "will retry"
+                bar.write(
+                    f"{name}: failed with status {outcome.returncode} ({verdict}): {last}",
+                    file=sys.stderr,
+                )
+                if final:
+                    failed.append(name)
+                    bar.update()
+                else:
+                    todo.append(plan)
+    except BaseException:
+        backend.stop()
+        for plan in in_flight.values():
+            state.finish(plan.job.section, plan.job.name, "interrupted", error="sweep stopped")
+        raise
+    finally:
+        bar.close()
+    return SweepResult(done=done, skipped=skipped, failed=failed)
+
+
+def run_sweep(
+    spec: SweepSpec,
+    backend: Backend,
+    *,
+    scripts_dir: str | Path | None = None,
+    retry_failed: bool = False,
+    progress: bool = True,
+    argv: Sequence[str] | None = None,
+) -> SweepResult:
+    """Train every run of the sweep that is not finished.
+
+    Args:
+        spec: The sweep.
+        backend: Where the runs go.
+        scripts_dir: The training scripts' folder (default: the sweep file's ``scripts_dir``,
+            else the repository checkout's ``cleanrl_scripts/``).
+        retry_failed: Give runs recorded as failed ``max_attempts`` new attempts.
+        progress: Show a progress bar.
+        argv: The command line (after ``terl``) to record in the state file.
+
+    Raises:
+        FileNotFoundError: If the scripts folder, or a method's script, is missing.
+        SweepError: If another driver works on the same output directory.
+    """
+    folder = find_scripts_dir(scripts_dir if scripts_dir is not None else spec.scripts_dir)
+    plans = [run_job_plan(spec, run, folder) for run in spec.runs()]
+    with driver_lock(spec.output_dir):
+        state = SweepState.load(spec.state_path, sweep=spec.name)
+        interrupted = state.mark_interrupted()
+        if interrupted and progress:
+            print(f"continuing {len(interrupted)} interrupted job(s)", file=sys.stderr)
+        state.begin_invocation(list(argv if argv is not None else sys.argv[1:]), backend.name)
+        try:
+            return run_jobs(
+                plans,
+                state,
+                backend,
+                max_attempts=spec.max_attempts,
+                retry_failed=retry_failed,
+                progress=progress,
+            )
+        finally:
+            state.end_invocation()
+
+
+@dataclass(frozen=True)
+class RunStatus:
+    """Where one run of a sweep stands (``terl sweep status``)."""
+
+    run: RunSpec
+    status: str
+    attempts: int
+    failures: int
+    error: str | None
+    evaluation: str
+    """The status of its evaluation for the report (``pending`` while it is not trained)."""
+    seconds: float
+    """Wall time of its finished attempts."""
+    settings_changed: bool
+    """Its last attempt ran with other flags than the sweep file gives it now."""
+
+
+def _seconds(attempts: Sequence[dict[str, Any]]) -> float:
+    total = 0.0
+    for attempt in attempts:
+        if attempt.get("started") and attempt.get("finished"):
+            start = datetime.datetime.fromisoformat(attempt["started"])
+            total += (datetime.datetime.fromisoformat(attempt["finished"]) - start).total_seconds()
+    return total
+
+
+def sweep_status(spec: SweepSpec, state: SweepState, *, driver_running: bool) -> list[RunStatus]:
+    """Every run's status: ``done`` when its ``summary.json`` exists, else the state file's.
+
+    A run the state file calls ``running`` while no driver runs was interrupted: ``pending``.
+    """
+    rows = []
+    for run in spec.runs():
+        record = state.data["runs"].get(run.name, {"status": "pending", "attempts": []})
+        status = record["status"]
+        if (spec.runs_dir / run.name / SUMMARY).is_file():
+            status = "done"
+        elif status == "running" and not driver_running:
+            status = "pending"
+        errors = [a.get("error") for a in record["attempts"] if a.get("outcome") == "failed"]
+        ran = [t for t in record.get("command", [])[2:] if t != "--resume"]
+        wanted = run.flags(spec.runs_dir.resolve(), resume=False, threads=spec.cpus)
+        rows.append(
+            RunStatus(
+                run=run,
+                status=status,
+                attempts=len(record["attempts"]),
+                failures=len(errors),
+                error=errors[-1] if errors else None,
+                evaluation=state.status("evaluations", run.name) if status == "done" else "pending",
+                seconds=_seconds(record["attempts"]),
+                settings_changed=bool(ran) and ran != wanted,
+            )
+        )
+    return rows

@@ -1,0 +1,500 @@
+"""Sweep files: methods x tasks x seeds, the scripts' flags, per-task overrides, evaluation grids.
+
+A sweep file is TOML (read with the standard library's :mod:`tomllib`)::
+
+    name = "paper"
+    methods = ["sac_terl", "sac"]            # cleanrl_scripts/<method>.py
+    tasks = ["dm_control/walker-walk-v0"]    # --env-id of each run
+    seeds = 20                               # 1..20, or a list: [1, 2, 3]
+    output_dir = "runs/sweeps/paper"         # default: runs/sweeps/<name> (relative to the cwd)
+    max_attempts = 3                         # tries per run before it is recorded as failed
+
+    [resources]                              # per run
+    cpus = 1                                 # cores (local pinning, Ray num_cpus, torch threads)
+    gpus = 0                                 # Ray num_gpus (fractions share a GPU)
+
+    [args]                                   # flags of every run, as in `<script> --help`
+    total-timesteps = 1_000_000
+    eval-every = 20_000
+
+    [[override]]                             # later overrides win; a missing key matches all
+    methods = ["sac_terl"]
+    tasks = ["dm_control/walker-walk-v0"]
+    args = { alpha = 1e-4 }
+
+    [evaluation]                             # terl sweep report: robustness (terl evaluate)
+    episodes = 30
+    [evaluation.perturbations]               # default: the paper's three grids
+    mass = [0.5, 0.75, 1.25, 1.5]
+
+    [compression]                            # terl sweep report: compressibility
+    rollout_episodes = 30                    # default: the runs' final evaluation episodes
+    exclude_tasks = ["terl/H1Walk-v0"]
+
+Flag values become command-line tokens: ``true`` -> ``--flag``, ``false`` -> ``--no-flag``,
+lists -> several values. The sweep sets ``--env-id``, ``--seed``, ``--output-dir``,
+``--run-name`` and ``--resume`` itself, and ``--torch-threads`` (to ``resources.cpus``) unless
+``[args]`` sets it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from terl_wrappers.analysis.robustness import PAPER_EPISODES, resolve_perturbations
+from terl_wrappers.analysis.runs import task_name
+
+#: Flags the sweep sets for every run; a sweep file may not set them.
+RESERVED_FLAGS: frozenset[str] = frozenset({"env-id", "seed", "output-dir", "run-name", "resume"})
+#: The folders and files of a sweep's output directory.
+RUNS_DIR = "runs"
+LOGS_DIR = "logs"
+REPORT_DIR = "report"
+STATE_FILE = "sweep_state.json"
+
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+_METHOD = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_TOP_KEYS = {
+    "name",
+    "methods",
+    "tasks",
+    "seeds",
+    "output_dir",
+    "scripts_dir",
+    "max_attempts",
+    "resources",
+    "args",
+    "override",
+    "evaluation",
+    "compression",
+}
+
+
+def _check_keys(table: Mapping[str, Any], allowed: set[str], where: str) -> None:
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+
+
+def _strings(value: Any, where: str) -> tuple[str, ...]:
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        raise ValueError(f"{where} must be a non-empty list of strings, got {value!r}")
+    if len(set(value)) != len(value):
+        raise ValueError(f"{where} lists an entry twice: {value}")
+    return tuple(value)
+
+
+def _seeds(value: Any, where: str) -> tuple[int, ...]:
+    if isinstance(value, int) and not isinstance(value, bool):
+        if value < 1:
+            raise ValueError(f"{where} = {value}: a seed count must be positive")
+        return tuple(range(1, value + 1))
+    if (
+        not isinstance(value, list)
+        or not value
+        or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+    ):
+        raise ValueError(f"{where} must be a count or a non-empty list of ints, got {value!r}")
+    if len(set(value)) != len(value):
+        raise ValueError(f"{where} lists a seed twice: {value}")
+    return tuple(value)
+
+
+def _positive_int(value: Any, where: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{where} must be a positive integer, got {value!r}")
+    return value
+
+
+def _optional_positive_int(value: Any, where: str) -> int | None:
+    return None if value is None else _positive_int(value, where)
+
+
+def flag_name(key: str) -> str:
+    """A flag's canonical name: dashes, no leading ``--``.
+
+    Example:
+        >>> flag_name("total_timesteps"), flag_name("--eval-every")
+        ('total-timesteps', 'eval-every')
+    """
+    return key.removeprefix("--").replace("_", "-")
+
+
+def _flags(table: Any, where: str) -> dict[str, Any]:
+    if not isinstance(table, Mapping):
+        raise ValueError(f"{where} must be a table of flag = value, got {table!r}")
+    flags: dict[str, Any] = {}
+    for key, value in table.items():
+        name = flag_name(key)
+        if name in RESERVED_FLAGS:
+            raise ValueError(f"{where}: --{name} is set by the sweep for every run")
+        if isinstance(value, Mapping):
+            raise ValueError(f"{where}: --{name} = {value!r}: a flag's value cannot be a table")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ValueError(f"{where}: --{name} = {value}: values must be finite")
+        flags[name] = value
+    return flags
+
+
+def flag_tokens(name: str, value: Any) -> list[str]:
+    """Command-line tokens of one flag (tyro's conventions).
+
+    Example:
+        >>> flag_tokens("alpha", 1e-05), flag_tokens("resume", True)
+        (['--alpha', '1e-05'], ['--resume'])
+        >>> flag_tokens("progress", False), flag_tokens("dims", [0, 1])
+        (['--no-progress'], ['--dims', '0', '1'])
+    """
+    if isinstance(value, bool):
+        return [f"--{name}" if value else f"--no-{name}"]
+    if isinstance(value, list | tuple):
+        return [f"--{name}", *(str(v) for v in value)]
+    return [f"--{name}", str(value)]
+
+
+@dataclass(frozen=True)
+class Override:
+    """Flags for the runs that match (``None`` matches every method, task or seed)."""
+
+    args: dict[str, Any]
+    methods: tuple[str, ...] | None = None
+    tasks: tuple[str, ...] | None = None
+    seeds: tuple[int, ...] | None = None
+
+    def matches(self, method: str, task: str, seed: int) -> bool:
+        return (
+            (self.methods is None or method in self.methods)
+            and (self.tasks is None or task in self.tasks)
+            and (self.seeds is None or seed in self.seeds)
+        )
+
+
+@dataclass(frozen=True)
+class EvaluationSettings:
+    """What ``terl sweep report`` evaluates per run (see :func:`evaluate_robustness`).
+
+    Attributes:
+        perturbations: Perturbation name -> levels (empty: only the unperturbed episodes).
+        episodes: Episodes per run and level.
+        seed: Reset seed of episode 0 of every block.
+        max_episode_steps: Shorter episodes, or ``None`` for the task's own length.
+    """
+
+    perturbations: dict[str, tuple[float, ...]]
+    episodes: int = PAPER_EPISODES
+    seed: int = 0
+    max_episode_steps: int | None = None
+
+
+@dataclass(frozen=True)
+class CompressionSettings:
+    """How ``terl sweep report`` measures compressibility (see :func:`measure_compressibility`).
+
+    Attributes:
+        algorithm: ``"bzip2"`` (the paper), ``"zlib"`` or ``"lz4"``.
+        decimals: Rounding of the trajectories before compressing.
+        rollout_episodes: Roll each policy out this many episodes; ``None`` reads the run's
+            final evaluation episodes (``eval_trajectories.npz``).
+        seed: Reset seed of the first rollout episode.
+        max_episode_steps: Shorter rollout episodes.
+        exclude_tasks: Tasks (ids or short names) left out of the measure.
+    """
+
+    algorithm: str = "bzip2"
+    decimals: int = 1
+    rollout_episodes: int | None = None
+    seed: int = 0
+    max_episode_steps: int | None = None
+    exclude_tasks: tuple[str, ...] = ()
+
+    def includes(self, env_id: str) -> bool:
+        """Whether runs of ``env_id`` are measured (``exclude_tasks`` holds ids or short names)."""
+        return not {env_id, task_name(env_id)} & set(self.exclude_tasks)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a sweep: a method's script on a task with a seed, and its flags.
+
+    Attributes:
+        method: The script's name (``cleanrl_scripts/<method>.py``).
+        env_id: The task (``--env-id``).
+        seed: The training seed (``--seed``).
+        args: The run's flags (``[args]`` with the matching overrides applied), dashed names.
+    """
+
+    method: str
+    env_id: str
+    seed: int
+    args: dict[str, Any]
+
+    @property
+    def name(self) -> str:
+        """The run's folder name, as the analysis tools read it: ``<task>__<method>__seed<n>``."""
+        return f"{task_name(self.env_id)}__{self.method}__seed{self.seed}"
+
+    def flags(self, output_dir: Path, *, resume: bool, threads: int) -> list[str]:
+        """The script's arguments for this run, writing into ``output_dir/<name>/``."""
+        tokens = [
+            "--env-id",
+            self.env_id,
+            "--seed",
+            str(self.seed),
+            "--output-dir",
+            str(output_dir),
+            "--run-name",
+            self.name,
+            "--no-progress",
+        ]
+        args = dict(self.args)
+        args.setdefault("torch-threads", threads)
+        for name, value in args.items():
+            tokens += flag_tokens(name, value)
+        if resume:
+            tokens.append("--resume")
+        return tokens
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A parsed sweep file (see the module's docstring for the format).
+
+    Attributes:
+        name: The sweep's name.
+        methods: Script names (``cleanrl_scripts/<method>.py``).
+        tasks: Gymnasium ids.
+        seeds: Training seeds.
+        args: Flags of every run.
+        overrides: Flags of matching runs, applied in order after ``args``.
+        output_dir: Where runs, logs, state and report go.
+        scripts_dir: The scripts' folder, if the file names one (else found at run time).
+        cpus: Cores per run.
+        gpus: GPUs per run (Ray).
+        max_attempts: Tries per run before it counts as failed.
+        evaluation: Robustness settings of the report.
+        compression: Compressibility settings of the report.
+        source: The file it was read from.
+    """
+
+    name: str
+    methods: tuple[str, ...]
+    tasks: tuple[str, ...]
+    seeds: tuple[int, ...]
+    args: dict[str, Any] = field(default_factory=dict)
+    overrides: tuple[Override, ...] = ()
+    output_dir: Path = Path("runs/sweeps")
+    scripts_dir: Path | None = None
+    cpus: int = 1
+    gpus: float = 0.0
+    max_attempts: int = 3
+    evaluation: EvaluationSettings = field(
+        default_factory=lambda: EvaluationSettings(resolve_perturbations(None))
+    )
+    compression: CompressionSettings = field(default_factory=CompressionSettings)
+    source: Path | None = None
+
+    @property
+    def runs_dir(self) -> Path:
+        """``output_dir/runs/``: one folder per run."""
+        return self.output_dir / RUNS_DIR
+
+    @property
+    def logs_dir(self) -> Path:
+        """``output_dir/logs/``: one log per job, every attempt appended."""
+        return self.output_dir / LOGS_DIR
+
+    @property
+    def report_dir(self) -> Path:
+        """``output_dir/report/``: what ``terl sweep report`` writes."""
+        return self.output_dir / REPORT_DIR
+
+    @property
+    def state_path(self) -> Path:
+        """``output_dir/sweep_state.json``: every job's status and attempts."""
+        return self.output_dir / STATE_FILE
+
+    def runs(self) -> list[RunSpec]:
+        """Every run of the grid, task-major then method then seed, with its merged flags."""
+        runs = []
+        for env_id in self.tasks:
+            for method in self.methods:
+                for seed in self.seeds:
+                    args = dict(self.args)
+                    for override in self.overrides:
+                        if override.matches(method, env_id, seed):
+                            args.update(override.args)
+                    runs.append(RunSpec(method, env_id, seed, args))
+        return runs
+
+
+def _override(
+    table: Any, index: int, spec_methods: Sequence[str], tasks: Sequence[str]
+) -> Override:
+    where = f"[[override]] #{index + 1}"
+    if not isinstance(table, Mapping):
+        raise ValueError(f"{where} must be a table")
+    _check_keys(table, {"methods", "tasks", "seeds", "args"}, where)
+    if "args" not in table:
+        raise ValueError(f"{where} has no args")
+    methods = _strings(table["methods"], f"{where}.methods") if "methods" in table else None
+    env_ids = _strings(table["tasks"], f"{where}.tasks") if "tasks" in table else None
+    seeds = _seeds(table["seeds"], f"{where}.seeds") if "seeds" in table else None
+    for kind, names, known in (("method", methods, spec_methods), ("task", env_ids, tasks)):
+        missing = sorted(set(names or ()) - set(known))
+        if missing:
+            raise ValueError(f"{where}: {kind}(s) {missing} are not in the sweep's {kind}s")
+    return Override(_flags(table["args"], f"{where}.args"), methods, env_ids, seeds)
+
+
+def _evaluation(table: Any) -> EvaluationSettings:
+    if not isinstance(table, Mapping):
+        raise ValueError("[evaluation] must be a table")
+    _check_keys(table, {"episodes", "seed", "max_episode_steps", "perturbations"}, "[evaluation]")
+    perturbations = table.get("perturbations")
+    if perturbations is not None and not isinstance(perturbations, Mapping):
+        raise ValueError("[evaluation.perturbations] must be a table of name = [levels]")
+    seed = table.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ValueError(f"[evaluation] seed must be an integer, got {seed!r}")
+    return EvaluationSettings(
+        perturbations=resolve_perturbations(perturbations),
+        episodes=_positive_int(table.get("episodes", PAPER_EPISODES), "[evaluation] episodes"),
+        seed=seed,
+        max_episode_steps=_optional_positive_int(
+            table.get("max_episode_steps"), "[evaluation] max_episode_steps"
+        ),
+    )
+
+
+def _compression(table: Any) -> CompressionSettings:
+    from terl_wrappers.analysis.compression import COMPRESSORS
+
+    if not isinstance(table, Mapping):
+        raise ValueError("[compression] must be a table")
+    keys = {"algorithm", "decimals", "rollout_episodes", "seed", "max_episode_steps"}
+    _check_keys(table, keys | {"exclude_tasks"}, "[compression]")
+    algorithm = table.get("algorithm", "bzip2")
+    if algorithm not in COMPRESSORS:
+        raise ValueError(f"[compression] algorithm {algorithm!r}; known: {sorted(COMPRESSORS)}")
+    decimals = table.get("decimals", 1)
+    if isinstance(decimals, bool) or not isinstance(decimals, int) or decimals < 0:
+        raise ValueError(f"[compression] decimals must be an integer >= 0, got {decimals!r}")
+    seed = table.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ValueError(f"[compression] seed must be an integer, got {seed!r}")
+    exclude = table.get("exclude_tasks", [])
+    return CompressionSettings(
+        algorithm=algorithm,
+        decimals=decimals,
+        rollout_episodes=_optional_positive_int(
+            table.get("rollout_episodes"), "[compression] rollout_episodes"
+        ),
+        seed=seed,
+        max_episode_steps=_optional_positive_int(
+            table.get("max_episode_steps"), "[compression] max_episode_steps"
+        ),
+        exclude_tasks=_strings(exclude, "[compression] exclude_tasks") if exclude else (),
+    )
+
+
+def parse_sweep(data: Mapping[str, Any], source: Path | None = None) -> SweepSpec:
+    """A :class:`SweepSpec` from a sweep file's parsed TOML.
+
+    Example:
+        >>> spec = parse_sweep({
+        ...     "name": "demo",
+        ...     "methods": ["sac", "sac_terl"],
+        ...     "tasks": ["dm_control/cheetah-run-v0"],
+        ...     "seeds": 2,
+        ...     "args": {"total_timesteps": 5000},
+        ...     "override": [{"methods": ["sac_terl"], "args": {"alpha": 1e-4}}],
+        ... })
+        >>> for run in spec.runs():
+        ...     print(run.name, run.args)
+        cheetah-run__sac__seed1 {'total-timesteps': 5000}
+        cheetah-run__sac__seed2 {'total-timesteps': 5000}
+        cheetah-run__sac_terl__seed1 {'total-timesteps': 5000, 'alpha': 0.0001}
+        cheetah-run__sac_terl__seed2 {'total-timesteps': 5000, 'alpha': 0.0001}
+
+    Raises:
+        ValueError: For a missing or unknown key, a bad value, a flag the sweep sets itself,
+            or two runs with the same folder name.
+    """
+    where = str(source) if source is not None else "sweep"
+    _check_keys(data, _TOP_KEYS, where)
+    for key in ("name", "methods", "tasks", "seeds"):
+        if key not in data:
+            raise ValueError(f"{where}: missing {key!r}")
+    name = data["name"]
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise ValueError(f"{where}: name {name!r} must be letters, digits, '.', '_' or '-'")
+    methods = _strings(data["methods"], "methods")
+    bad = [m for m in methods if not _METHOD.match(m)]
+    if bad:
+        raise ValueError(f"methods {bad}: a method is a script's file name without .py")
+    tasks = _strings(data["tasks"], "tasks")
+    short = [task_name(t) for t in tasks]
+    clashes = sorted({s for s in short if short.count(s) > 1})
+    if clashes:
+        raise ValueError(f"tasks {clashes}: two task ids give the same run folder name")
+    seeds = _seeds(data["seeds"], "seeds")
+    resources = data.get("resources", {})
+    if not isinstance(resources, Mapping):
+        raise ValueError("[resources] must be a table")
+    _check_keys(resources, {"cpus", "gpus"}, "[resources]")
+    cpus = _positive_int(resources.get("cpus", 1), "[resources] cpus")
+    gpus = resources.get("gpus", 0)
+    if isinstance(gpus, bool) or not isinstance(gpus, int | float) or not 0 <= gpus < math.inf:
+        raise ValueError(f"[resources] gpus must be a number >= 0, got {gpus!r}")
+    overrides = data.get("override", [])
+    if not isinstance(overrides, list):
+        raise ValueError("override must be an array of tables: [[override]]")
+    output_dir = data.get("output_dir", f"runs/sweeps/{name}")
+    scripts_dir = data.get("scripts_dir")
+    for key, value in (("output_dir", output_dir), ("scripts_dir", scripts_dir)):
+        if value is not None and (not isinstance(value, str) or not value):
+            raise ValueError(f"{where}: {key} must be a non-empty path string, got {value!r}")
+    return SweepSpec(
+        name=name,
+        methods=methods,
+        tasks=tasks,
+        seeds=seeds,
+        args=_flags(data.get("args", {}), "[args]"),
+        overrides=tuple(_override(o, i, methods, tasks) for i, o in enumerate(overrides)),
+        output_dir=Path(output_dir),
+        scripts_dir=None if scripts_dir is None else Path(scripts_dir),
+        cpus=cpus,
+        gpus=float(gpus),
+        max_attempts=_positive_int(data.get("max_attempts", 3), "max_attempts"),
+        evaluation=_evaluation(data.get("evaluation", {})),
+        compression=_compression(data.get("compression", {})),
+        source=source,
+    )
+
+
+def load_sweep(path: str | os.PathLike[str]) -> SweepSpec:
+    """Read a sweep file (TOML).
+
+    ``output_dir`` and ``scripts_dir`` in the file are relative to the current directory.
+
+    Raises:
+        FileNotFoundError: If there is no such file.
+        ValueError: If it is not valid TOML or not a valid sweep.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"sweep file not found: {path}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise ValueError(f"{path} is not valid TOML: {err}") from err
+    return parse_sweep(data, source=path)

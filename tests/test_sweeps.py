@@ -1,0 +1,429 @@
+"""Sweeps: the grid, the local pool and a real local Ray cluster, kill and resume, retries, report.
+
+Training runs are real (cleanrl_scripts/sac.py and sac_terl.py on cheetah-run with real MuJoCo
+physics and gradient updates), only tiny: 200 steps, updates from step 64.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from terl_wrappers.analysis import read_compression, read_results
+from terl_wrappers.cli import main
+from terl_wrappers.experiments import (
+    LocalBackend,
+    RayBackend,
+    SweepError,
+    SweepState,
+    load_sweep,
+    parse_sweep,
+    run_sweep,
+)
+from terl_wrappers.experiments.backends import find_scripts_dir
+from terl_wrappers.experiments.state import driver_lock
+
+REPO = Path(__file__).resolve().parents[1]
+
+TINY_FLAGS = """
+[args]
+total-timesteps = {steps}
+learning-starts = 64
+batch-size = 16
+hidden-dim = 16
+buffer-size = 1000
+eval-every = {steps}
+eval-episodes = 1
+max-episode-steps = 40
+checkpoint-every = 40
+"""
+
+
+def tiny_sweep(
+    folder: Path,
+    name: str = "tiny",
+    methods: tuple[str, ...] = ("sac", "sac_terl"),
+    seeds: tuple[int, ...] = (1,),
+    steps: int = 200,
+    extra: str = "",
+) -> Path:
+    """A sweep file of tiny real runs on cheetah-run, writing into ``folder/out``."""
+    path = folder / f"{name}.toml"
+    text = f"""
+        name = "{name}"
+        methods = {json.dumps(list(methods))}
+        tasks = ["dm_control/cheetah-run-v0"]
+        seeds = {list(seeds)}
+        output_dir = "{(folder / "out").as_posix()}"
+        max_attempts = 2
+        {extra}
+    """
+    path.write_text(textwrap.dedent(text) + TINY_FLAGS.format(steps=steps))
+    return path
+
+
+def run_names(path: Path) -> list[str]:
+    return [run.name for run in load_sweep(path).runs()]
+
+
+# ---------------------------------------------------------------------------- the sweep file
+def test_grid_expansion_overrides_and_commands(tmp_path):
+    spec = parse_sweep(
+        {
+            "name": "paperish",
+            "methods": ["sac_terl", "sac"],
+            "tasks": ["dm_control/walker-walk-v0", "dm_control/cheetah-run-v0"],
+            "seeds": 3,
+            "resources": {"cpus": 2},
+            "args": {"total_timesteps": 1000, "autotune-temperature": False},
+            "override": [
+                {"methods": ["sac_terl"], "args": {"alpha": 1e-5}},
+                {
+                    "methods": ["sac_terl"],
+                    "tasks": ["dm_control/walker-walk-v0"],
+                    "args": {"alpha": 1e-4},
+                },
+                {"seeds": [3], "args": {"total-timesteps": 50}},
+            ],
+        }
+    )
+    runs = {run.name: run for run in spec.runs()}
+    assert len(runs) == 2 * 2 * 3
+    assert runs["walker-walk__sac_terl__seed1"].args["alpha"] == 1e-4
+    assert runs["cheetah-run__sac_terl__seed2"].args["alpha"] == 1e-5
+    assert "alpha" not in runs["walker-walk__sac__seed1"].args
+    assert runs["cheetah-run__sac__seed3"].args["total-timesteps"] == 50
+    flags = runs["walker-walk__sac_terl__seed1"].flags(tmp_path, resume=True, threads=spec.cpus)
+    assert flags[:8] == [
+        "--env-id",
+        "dm_control/walker-walk-v0",
+        "--seed",
+        "1",
+        "--output-dir",
+        str(tmp_path),
+        "--run-name",
+        "walker-walk__sac_terl__seed1",
+    ]
+    assert "--no-autotune-temperature" in flags and flags[-1] == "--resume"
+    assert flags[flags.index("--torch-threads") + 1] == "2"
+    assert flags[flags.index("--alpha") + 1] == "0.0001"
+    # Defaults: the paper's robustness grids and bzip2.
+    assert set(spec.evaluation.perturbations) == {"mass", "action_noise", "obs_noise"}
+    assert spec.evaluation.episodes == 30 and spec.compression.algorithm == "bzip2"
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"args": {"seed": 3}}, "--seed is set by the sweep"),
+        ({"colour": "red"}, "unknown key"),
+        ({"seeds": [1, 1]}, "seed twice"),
+        ({"methods": ["sac.py"]}, "file name without .py"),
+        ({"tasks": ["dm_control/walker-walk-v0", "other/walker-walk-v0"]}, "same run folder"),
+        ({"override": [{"methods": ["rpc"], "args": {"alpha": 1}}]}, "not in the sweep's"),
+        ({"evaluation": {"perturbations": {"gravity": [2.0]}}}, "unknown perturbation"),
+        ({"resources": {"cpus": 0}}, "cpus must be a positive integer"),
+        ({"args": {"alpha": float("nan")}}, "must be finite"),
+    ],
+)
+def test_bad_sweep_files_are_refused(change, message):
+    data = {"name": "x", "methods": ["sac"], "tasks": ["dm_control/walker-walk-v0"], "seeds": 1}
+    with pytest.raises(ValueError, match=message):
+        parse_sweep({**data, **change})
+
+
+def test_shipped_sweep_files_parse():
+    paper = load_sweep(REPO / "sweeps" / "paper.toml")
+    assert len(paper.runs()) == 4 * 6 * 20
+    assert set(paper.methods) == {"sac", "sac_terl", "sac_lzsac", "sac_rpc"}
+    alphas = {r.env_id: r.args["alpha"] for r in paper.runs() if r.method == "sac_terl"}
+    assert alphas["dm_control/walker-walk-v0"] == 1e-4
+    assert alphas["dm_control/cheetah-run-v0"] == alphas["terl/H1Walk-v0"] == 1e-5
+    assert not paper.compression.includes("terl/H1Walk-v0")
+    assert paper.evaluation.perturbations["obs_noise"] == (0.02, 0.04, 0.06, 0.08, 0.1)
+    small = load_sweep(REPO / "sweeps" / "small.toml")
+    assert len(small.runs()) == 8 and set(small.methods) == {"sac", "sac_terl"}
+
+
+def test_missing_scripts_folder_and_script_are_clear_errors(tmp_path, capsys):
+    path = tiny_sweep(tmp_path)
+    with pytest.raises(FileNotFoundError, match="scripts folder not found"):
+        find_scripts_dir(tmp_path / "nowhere")
+    assert main(["sweep", "run", str(path), "--scripts-dir", str(tmp_path / "nowhere")]) == 2
+    assert "scripts folder not found" in capsys.readouterr().err
+    (tmp_path / "scripts").mkdir()
+    with pytest.raises(FileNotFoundError, match="method 'sac': no script"):
+        run_sweep(load_sweep(path), LocalBackend(1), scripts_dir=tmp_path / "scripts")
+
+
+# ---------------------------------------------------------------- a tiny finished local sweep
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny grid (sac and sac_terl, one seed) trained by ``terl sweep run`` locally."""
+    path = tiny_sweep(tmp_path_factory.mktemp("sweep"))
+    assert main(["sweep", "run", str(path), "--jobs", "2", "--no-progress"]) == 0
+    return path
+
+
+def test_local_sweep_trains_every_run_and_skips_them_after(finished, capsys):
+    spec = load_sweep(finished)
+    state = SweepState.load(spec.state_path)
+    for name in run_names(finished):
+        assert (spec.runs_dir / name / "summary.json").is_file()
+        assert (spec.runs_dir / name / "model.pt").is_file()
+        record = state.job("runs", name)
+        assert record["status"] == "done" and len(record["attempts"]) == 1
+        assert record["attempts"][0]["outcome"] == "done"
+    summary = spec.runs_dir / run_names(finished)[0] / "summary.json"
+    mtime = summary.stat().st_mtime_ns
+    capsys.readouterr()
+    assert main(["sweep", "run", str(finished), "--no-progress"]) == 0
+    assert "0 run(s) trained now, 2 already done, 0 failed" in capsys.readouterr().out
+    state = SweepState.load(spec.state_path)
+    assert all(len(state.job("runs", n)["attempts"]) == 1 for n in run_names(finished))
+    assert summary.stat().st_mtime_ns == mtime
+    assert [inv["argv"][:2] for inv in state.data["invocations"]] == [["sweep", "run"]] * 2
+
+    assert main(["sweep", "status", str(finished), "--json"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [(r["run"], r["status"]) for r in rows] == [(n, "done") for n in run_names(finished)]
+
+
+def test_report_evaluates_finished_runs_and_writes_tables_and_figures(finished, capsys):
+    extra = """
+        [evaluation]
+        episodes = 1
+        max_episode_steps = 10
+        [evaluation.perturbations]
+        mass = [0.5]
+        action_noise = [0.2]
+        [compression]
+        rollout_episodes = 1
+        max_episode_steps = 10
+    """
+    # The same sweep with small evaluation grids (the finished runs are reused).
+    path = finished.with_name("tiny_report.toml")
+    path.write_text(finished.read_text().replace("max_attempts = 2", textwrap.dedent(extra)))
+    spec = load_sweep(path)
+    assert main(["sweep", "report", str(path), "--jobs", "2", "--no-progress"]) == 0
+    report = spec.report_dir
+    rows = read_results(report / "robustness.csv")
+    assert {(r.method, r.perturbation, r.level) for r in rows} == {
+        (m, p, level)
+        for m in ("sac", "sac_terl")
+        for p, level in (("none", 0.0), ("mass", 0.5), ("action_noise", 0.2))
+    }
+    assert {(r.method, r.length) for r in read_compression(report / "compression.csv")} == {
+        ("sac", 10),
+        ("sac_terl", 10),
+    }
+    tables = (report / "tables.md").read_text()
+    assert "| Cheetah Run |" in tables and "Performance kept under mass change" in tables
+    readme = (report / "README.md").read_text()
+    assert "terl sweep report" in readme and "Runs finished: 2 of 2" in readme
+    for figure in ("learning_curves", "robustness", "compression", "actions_cheetah-run"):
+        assert (report / f"{figure}.png").stat().st_size > 0
+        assert f"]({figure}.png)" in readme
+    assert "Performance kept under action noise" in readme  # the tables are in the README
+
+    # A second report evaluates nothing again.
+    state = SweepState.load(spec.state_path)
+    attempts = {n: len(state.job("evaluations", n)["attempts"]) for n in run_names(path)}
+    assert attempts == dict.fromkeys(run_names(path), 1)
+    assert main(["sweep", "report", str(path), "--no-progress"]) == 0
+    state = SweepState.load(spec.state_path)
+    assert {n: len(state.job("evaluations", n)["attempts"]) for n in attempts} == attempts
+    # A run trained again (a new summary.json) is evaluated again, the others are kept.
+    retrained, kept = run_names(path)
+    summary = spec.runs_dir / retrained / "summary.json"
+    os.utime(summary, ns=(summary.stat().st_atime_ns, summary.stat().st_mtime_ns + 10**9))
+    assert main(["sweep", "report", str(path), "--no-progress"]) == 0
+    state = SweepState.load(spec.state_path)
+    assert len(state.job("evaluations", retrained)["attempts"]) == 2
+    assert len(state.job("evaluations", kept)["attempts"]) == 1
+    assert len(read_results(report / "robustness.csv")) == len(rows)  # replaced, not added
+
+
+# --------------------------------------------------------------------------------------- Ray
+def test_sweep_on_a_local_ray_cluster(tmp_path, monkeypatch):
+    import ray
+
+    # Ray's workers default to niceness 15: on a shared machine the runs would crawl.
+    monkeypatch.setenv("RAY_worker_niceness", "0")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        spec = load_sweep(tiny_sweep(tmp_path, name="on-ray"))
+        backend = RayBackend()  # uses the Ray this process started
+        result = run_sweep(spec, backend, progress=False, argv=["sweep", "run"])
+        backend.close()
+        assert ray.is_initialized()  # the backend leaves a Ray it did not start alone
+    finally:
+        ray.shutdown()
+    assert sorted(result.done) == sorted(r.name for r in spec.runs()) and not result.failed
+    state = SweepState.load(spec.state_path)
+    assert state.data["invocations"][-1]["backend"] == "ray"
+    for run in spec.runs():
+        assert json.loads((spec.runs_dir / run.name / "summary.json").read_text())["seed"] == 1
+        assert state.job("runs", run.name)["status"] == "done"
+
+
+# ------------------------------------------------------------------------ kill and resume
+def _processes_of(run_name: str) -> list[int]:
+    """PIDs of processes whose command line names the run (the training script)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                cmdline = (entry / "cmdline").read_bytes()
+            except OSError:
+                continue
+            if run_name.encode() in cmdline and b"cleanrl_scripts" in cmdline:
+                pids.append(int(entry.name))
+    return pids
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_killed_sweep_resumes_interrupted_runs_from_their_checkpoints(tmp_path):
+    path = tiny_sweep(tmp_path, name="killed", methods=("sac",), steps=300)
+    spec = load_sweep(path)
+    (name,) = run_names(path)
+    folder = spec.runs_dir / name
+    driver = subprocess.Popen(
+        [sys.executable, "-m", "terl_wrappers.cli", "sweep", "run", str(path), "--no-progress"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.monotonic() + 120
+    while not (folder / "checkpoint.pt").is_file():
+        assert driver.poll() is None, "the sweep ended before its run wrote a checkpoint"
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    driver.send_signal(signal.SIGKILL)
+    driver.wait()
+    # The training script dies with its driver: nothing keeps writing into the run folder.
+    deadline = time.monotonic() + 30
+    while _processes_of(str(tmp_path)):
+        assert time.monotonic() < deadline, "the training script outlived its killed driver"
+        time.sleep(0.1)
+    assert not (folder / "summary.json").is_file()
+    assert SweepState.load(spec.state_path).job("runs", name)["status"] == "running"
+
+    assert main(["sweep", "run", str(path), "--no-progress"]) == 0
+    record = SweepState.load(spec.state_path).job("runs", name)
+    assert [(a["outcome"], a["resumed"]) for a in record["attempts"]] == [
+        ("interrupted", False),
+        ("done", True),
+    ]
+    assert record["command"][-1] == "--resume"
+    assert json.loads((folder / "summary.json").read_text())["steps"] == 300
+
+
+def test_one_driver_per_output_directory(tmp_path):
+    spec = load_sweep(tiny_sweep(tmp_path))
+    with driver_lock(spec.output_dir), pytest.raises(SweepError, match="another terl sweep"):
+        run_sweep(spec, LocalBackend(1), progress=False)
+
+
+# ------------------------------------------------------------------------ failures, retries
+FAKE_SCRIPTS = {
+    # Fails on its first attempt, finishes on the second.
+    "flaky": """
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        marker = folder.with_suffix(".tried")
+        if not marker.exists():
+            marker.touch()
+            raise RuntimeError("first attempt fails")
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "summary.json").write_text("{}")
+    """,
+    "broken": """
+        raise RuntimeError(f"boom in {folder.name}")
+    """,
+    # A flag the script does not know: a usage error, exit status 2.
+    "badflag": """
+        sys.exit(2)
+    """,
+}
+
+
+def fake_scripts(folder: Path) -> Path:
+    """Stand-ins for training scripts that read the sweep's flags and fail on purpose."""
+    folder.mkdir()
+    for name, body in FAKE_SCRIPTS.items():
+        head = """
+            import argparse, sys
+            from pathlib import Path
+            parser = argparse.ArgumentParser()
+            parser.add_argument("--output-dir")
+            parser.add_argument("--run-name")
+            args, _ = parser.parse_known_args()
+            folder = Path(args.output_dir) / args.run_name
+        """
+        (folder / f"{name}.py").write_text(textwrap.dedent(head) + textwrap.dedent(body))
+    return folder
+
+
+def test_failed_runs_are_recorded_and_retried_a_bounded_number_of_times(tmp_path, capsys):
+    scripts = fake_scripts(tmp_path / "scripts")
+    path = tiny_sweep(tmp_path, methods=("flaky", "broken", "badflag"))
+    path.write_text(path.read_text().replace("max_attempts = 2", "max_attempts = 3"))
+    spec = dataclasses.replace(load_sweep(path), scripts_dir=scripts)
+    result = run_sweep(spec, LocalBackend(2), progress=False)
+    assert result.done == ["cheetah-run__flaky__seed1"]
+    assert sorted(result.failed) == ["cheetah-run__badflag__seed1", "cheetah-run__broken__seed1"]
+    state = SweepState.load(spec.state_path)
+    flaky = state.job("runs", "cheetah-run__flaky__seed1")
+    assert [a["outcome"] for a in flaky["attempts"]] == ["failed", "done"]
+    assert "RuntimeError: first attempt fails" in flaky["attempts"][0]["error"]
+    broken = state.job("runs", "cheetah-run__broken__seed1")
+    assert broken["status"] == "failed"
+    assert [a["returncode"] for a in broken["attempts"]] == [1, 1, 1]
+    assert all("boom in cheetah-run__broken__seed1" in a["error"] for a in broken["attempts"])
+    badflag = state.job("runs", "cheetah-run__badflag__seed1")
+    assert [a["returncode"] for a in badflag["attempts"]] == [2]  # usage errors: no retry
+
+    # The failures stay visible, and are not retried again unless asked.
+    args = ["sweep", "status", str(path)]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "1 done, 2 failed" in out
+    assert "cheetah-run__broken__seed1: failed, 3 failed attempt(s): RuntimeError: boom" in out
+    run = ["sweep", "run", str(path), "--scripts-dir", str(scripts), "--no-progress"]
+    assert main(run) == 1
+    state = SweepState.load(spec.state_path)
+    assert len(state.job("runs", "cheetah-run__broken__seed1")["attempts"]) == 3
+    assert main([*run, "--retry-failed", "--max-attempts", "2"]) == 1
+    state = SweepState.load(spec.state_path)
+    assert len(state.job("runs", "cheetah-run__broken__seed1")["attempts"]) == 5
+    assert state.job("runs", "cheetah-run__flaky__seed1")["status"] == "done"
+
+
+def test_local_backend_pins_each_job_to_its_own_cores(tmp_path):
+    cores = sorted(os.sched_getaffinity(0))
+    script = tmp_path / "affinity.py"
+    script.write_text(
+        "import os; print(sorted(os.sched_getaffinity(0)), os.environ['OMP_NUM_THREADS'])"
+    )
+    from terl_wrappers.experiments import Job
+
+    backend = LocalBackend(jobs=len(cores), cpus=1)
+    jobs = [
+        Job("runs", f"j{i}", (), tmp_path / f"j{i}.log", script="affinity.py", scripts_dir=tmp_path)
+        for i in range(len(cores))
+    ]
+    outcomes = [f.result() for f in [backend.submit(job) for job in jobs]]
+    backend.close()
+    assert all(o.ok for o in outcomes)
+    printed = [job.log.read_text().splitlines()[-1] for job in jobs]
+    assert all(line.endswith(" 1") for line in printed)
+    pinned = [line.rsplit(" ", 1)[0] for line in printed]
+    assert all(p in {str([c]) for c in cores} for p in pinned)
