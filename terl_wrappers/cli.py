@@ -173,7 +173,7 @@ def _add_compress(sub: argparse._SubParsersAction) -> None:
         "--algorithm",
         choices=tuple(COMPRESSORS),
         default="bzip2",
-        help="compressor (default: bzip2; lz4 needs the lz4 package)",
+        help="compressor (default: bzip2; lz4 is LZ-SAC's)",
     )
     p.add_argument("--decimals", type=int, default=1, help="rounding (default: 1)")
     p.add_argument("--rollout-episodes", type=int, help="roll model.pt out instead of reading npz")

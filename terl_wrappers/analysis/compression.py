@@ -33,6 +33,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import lz4.frame
 import numpy as np
 
 from terl_wrappers.analysis.runs import POLICY_FILE, TRAJECTORIES_FILE, find_runs, torch_threads
@@ -58,29 +59,17 @@ COLUMNS: tuple[str, ...] = (
 )
 
 
-def _lz4(data: bytes) -> bytes:
-    try:
-        import lz4.frame
-    except ImportError as err:  # pragma: no cover - depends on the installation
-        raise ImportError("algorithm 'lz4' needs the lz4 package: pip install lz4") from err
-    return lz4.frame.compress(data)
-
-
-#: Compressor name -> function.
 COMPRESSORS: dict[str, Callable[[bytes], bytes]] = {
     "bzip2": lambda data: bz2.compress(data, compresslevel=9),
     "zlib": lambda data: zlib.compress(data, level=9),
-    "lz4": _lz4,
+    "lz4": lz4.frame.compress,
 }
+"""Compressor name -> function."""
 
 
 def available_algorithms() -> tuple[str, ...]:
-    """The compressors usable here (``lz4`` only if the ``lz4`` package is installed)."""
-    try:
-        import lz4.frame  # noqa: F401
-    except ImportError:
-        return ("bzip2", "zlib")
-    return ("bzip2", "zlib", "lz4")
+    """The compressors, by name (``COMPRESSORS``' keys)."""
+    return tuple(COMPRESSORS)
 
 
 def _check_algorithm(algorithm: str) -> Callable[[bytes], bytes]:
