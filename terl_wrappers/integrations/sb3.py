@@ -17,9 +17,7 @@ model, as the paper does, instead of replaying the bonus of the model that colle
 
 from __future__ import annotations
 
-import os
 from collections import deque
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -32,7 +30,6 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 from stable_baselines3.common.vec_env.vec_normalize import VecNormalize
 
-from terl_wrappers.entropy_model import TrajectoryEntropyModel
 from terl_wrappers.wrappers.trajectory_entropy import (
     INFO_BITS,
     INFO_BONUS,
@@ -40,14 +37,17 @@ from terl_wrappers.wrappers.trajectory_entropy import (
     INFO_LOG_Q,
     INFO_RAW_REWARD,
     INFO_SKIPPED,
-    _validate_alpha,
 )
-from terl_wrappers.wrappers.vector import BatchedTrajectoryEntropy, make_trainer
+from terl_wrappers.wrappers.vector import (
+    BatchedTrajectoryEntropy,
+    SharedModelControls,
+    make_trainer,
+)
 
 __all__ = ["TerlCallback", "TerlReplayBuffer", "TerlVecEnvWrapper", "find_terl_vec_env"]
 
 
-class TerlVecEnvWrapper(VecEnvWrapper):
+class TerlVecEnvWrapper(SharedModelControls, VecEnvWrapper):
     """TERL for an SB3 ``VecEnv``: one shared model, one batched forward per step.
 
     SB3 vector envs reset a finished sub-environment at once and keep the final observation in
@@ -79,33 +79,6 @@ class TerlVecEnvWrapper(VecEnvWrapper):
             self.trainer, flattener, normalizer, venv.num_envs, alpha
         )
         self._actions: np.ndarray | None = None
-
-    @property
-    def alpha(self) -> float:
-        """Weight of the bonus; may be changed between steps."""
-        return self._core.alpha
-
-    @alpha.setter
-    def alpha(self, value: float) -> None:
-        self._core.alpha = _validate_alpha(value)
-
-    @property
-    def model(self) -> TrajectoryEntropyModel:
-        """The shared encoder and action predictor."""
-        return self.trainer.model
-
-    @property
-    def frozen(self) -> bool:
-        """Whether the model is frozen (no storing, no training)."""
-        return self._core.frozen
-
-    def freeze(self) -> None:
-        """Stop storing transitions and training."""
-        self._core.frozen = True
-
-    def unfreeze(self) -> None:
-        """Resume storing transitions and training."""
-        self._core.frozen = False
 
     def reset(self) -> VecEnvObs:
         """Reset all sub-environments and start new action histories."""
@@ -151,38 +124,6 @@ class TerlVecEnvWrapper(VecEnvWrapper):
             core.begin(continue_flat, np.asarray(dones, dtype=bool))
         shaped = (raw + scores.bonus).astype(np.float32)
         return obs, shaped, dones, infos
-
-    def relabel_bonus(
-        self,
-        obs: Any,
-        action: Any,
-        next_obs: Any,
-        prev_action: Any,
-        *,
-        episode_start: Any = None,
-        normalized_actions: bool = False,
-    ) -> np.ndarray:
-        """The bonus of stored transitions with the current model.
-
-        See :func:`terl_wrappers.relabel.relabel_bonus` for the arguments.
-        """
-        return self._core.relabel_bonus(
-            obs,
-            action,
-            next_obs,
-            prev_action,
-            episode_start=episode_start,
-            normalized_actions=normalized_actions,
-        )
-
-    def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the shared model and its optimizer to ``path`` atomically (single-env format)."""
-        return self.trainer.save(path)
-
-    def load(self, path: str | os.PathLike[str]) -> None:
-        """Load a model file written by :meth:`save` or by either Gymnasium TERL wrapper."""
-        self.trainer.load(path)
-        self._core.invalidate_latents()
 
 
 def find_terl_vec_env(venv: VecEnv) -> TerlVecEnvWrapper | None:

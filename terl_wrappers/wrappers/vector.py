@@ -289,7 +289,85 @@ def _autoreset_mode(env: VectorEnv[Any, Any, Any]) -> AutoresetMode:
     return mode if isinstance(mode, AutoresetMode) else AutoresetMode(mode)
 
 
-class TrajectoryEntropyVectorWrapper(VectorWrapper):
+class SharedModelControls:
+    """What the vector wrappers of one shared model have in common: alpha, freezing, relabeling
+    and the model file. Needs ``self.trainer`` (the shared trainer) and ``self._core`` (its
+    :class:`BatchedTrajectoryEntropy`)."""
+
+    trainer: OnlineEntropyTrainer
+    _core: BatchedTrajectoryEntropy
+
+    @property
+    def alpha(self) -> float:
+        """Weight of the bonus; may be changed between steps."""
+        return self._core.alpha
+
+    @alpha.setter
+    def alpha(self, value: float) -> None:
+        self._core.alpha = _validate_alpha(value)
+
+    @property
+    def model(self) -> TrajectoryEntropyModel:
+        """The shared encoder and action predictor."""
+        return self.trainer.model
+
+    @property
+    def frozen(self) -> bool:
+        """Whether the model is frozen (no storing, no training)."""
+        return self._core.frozen
+
+    def freeze(self) -> None:
+        """Stop storing transitions and training; rewards become deterministic."""
+        self._core.frozen = True
+
+    def unfreeze(self) -> None:
+        """Resume storing transitions and training."""
+        self._core.frozen = False
+
+    def relabel_bonus(
+        self,
+        obs: Any,
+        action: Any,
+        next_obs: Any,
+        prev_action: Any,
+        *,
+        episode_start: Any = None,
+        normalized_actions: bool = False,
+    ) -> np.ndarray:
+        """The bonus ``alpha * log q`` of stored transitions with the current shared model.
+
+        See :meth:`terl_wrappers.TrajectoryEntropyWrapper.relabel_bonus`; ``obs`` and
+        ``next_obs`` are batched like this vector env's observations.
+        """
+        return self._core.relabel_bonus(
+            obs,
+            action,
+            next_obs,
+            prev_action,
+            episode_start=episode_start,
+            normalized_actions=normalized_actions,
+        )
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the shared model and its optimizer to ``path`` atomically (no replay).
+
+        The file is the single-env wrapper's format: a ``TrajectoryEntropyWrapper`` on the same
+        spaces and model settings loads it.
+        """
+        return self.trainer.save(path)
+
+    def load(self, path: str | os.PathLike[str]) -> None:
+        """Load a model file written by this wrapper or by ``TrajectoryEntropyWrapper.save``.
+
+        Raises:
+            FileNotFoundError: If ``path`` does not exist.
+            ValueError: If the file is no such checkpoint or was made for other spaces.
+        """
+        self.trainer.load(path)
+        self._core.invalidate_latents()
+
+
+class TrajectoryEntropyVectorWrapper(SharedModelControls, VectorWrapper):
     """TERL's bonus for every sub-environment of a vector env, from one shared model.
 
     One encoder and one action predictor serve all sub-environments: each vector step runs one
@@ -403,35 +481,6 @@ class TrajectoryEntropyVectorWrapper(VectorWrapper):
         self._pending_reset = np.zeros(env.num_envs, dtype=bool)
         self._all_rows = np.ones(env.num_envs, dtype=bool)
 
-    # ----------------------------------------------------------------------------- properties
-    @property
-    def alpha(self) -> float:
-        """Weight of the bonus; may be changed between steps."""
-        return self._core.alpha
-
-    @alpha.setter
-    def alpha(self, value: float) -> None:
-        self._core.alpha = _validate_alpha(value)
-
-    @property
-    def model(self) -> TrajectoryEntropyModel:
-        """The shared encoder and action predictor."""
-        return self.trainer.model
-
-    @property
-    def frozen(self) -> bool:
-        """Whether the model is frozen (no storing, no training)."""
-        return self._core.frozen
-
-    def freeze(self) -> None:
-        """Stop storing transitions and training; rewards become deterministic."""
-        self._core.frozen = True
-
-    def unfreeze(self) -> None:
-        """Resume storing transitions and training."""
-        self._core.frozen = False
-
-    # ---------------------------------------------------------------------------- gym methods
     def reset(
         self,
         *,
@@ -508,46 +557,3 @@ class TrajectoryEntropyVectorWrapper(VectorWrapper):
         for i in np.flatnonzero(done):
             scored[i] = self._core.flatten(infos["final_obs"][i])
         return scored
-
-    # ------------------------------------------------------------------------ relabel, files
-    def relabel_bonus(
-        self,
-        obs: Any,
-        action: Any,
-        next_obs: Any,
-        prev_action: Any,
-        *,
-        episode_start: Any = None,
-        normalized_actions: bool = False,
-    ) -> np.ndarray:
-        """The bonus ``alpha * log q`` of stored transitions with the current shared model.
-
-        See :meth:`terl_wrappers.TrajectoryEntropyWrapper.relabel_bonus`; ``obs`` and
-        ``next_obs`` are batched like this vector env's observations.
-        """
-        return self._core.relabel_bonus(
-            obs,
-            action,
-            next_obs,
-            prev_action,
-            episode_start=episode_start,
-            normalized_actions=normalized_actions,
-        )
-
-    def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the shared model and its optimizer to ``path`` atomically (no replay).
-
-        The file is the single-env wrapper's format: a ``TrajectoryEntropyWrapper`` on the same
-        spaces and model settings loads it.
-        """
-        return self.trainer.save(path)
-
-    def load(self, path: str | os.PathLike[str]) -> None:
-        """Load a model file written by this wrapper or by ``TrajectoryEntropyWrapper.save``.
-
-        Raises:
-            FileNotFoundError: If ``path`` does not exist.
-            ValueError: If the file is no such checkpoint or was made for other spaces.
-        """
-        self.trainer.load(path)
-        self._core.invalidate_latents()
