@@ -67,7 +67,7 @@ class SACArgs:
     """torch CPU threads; 0 keeps torch's default"""
     fast_matmul: bool = False
     """let float32 matmuls run on bf16 units with float32 accumulation (oneDNN on CPUs with AMX,
-    TF32 on CUDA): about 2x faster updates on such CPUs, at lower precision"""
+    TF32 on CUDA), at lower precision; faster on some machines, slower on others: measure it"""
     log_every: int = 1_000
     """write losses and SPS to TensorBoard every this many steps"""
     progress: bool = True
