@@ -136,14 +136,7 @@ class OnlineEntropyTrainer:
         self._size = min(self._size + 1, self.training.buffer_size)
         self.num_added += 1
         self._since_round += 1
-        if self._size < max(self.training.learning_starts, 1):
-            return False
-        if self._since_round < self.training.train_every:
-            return False
-        self._since_round = 0
-        for _ in range(self.training.gradient_steps):
-            self.update()
-        return True
+        return self._train_if_due()
 
     def add_batch(
         self,
@@ -174,6 +167,11 @@ class OnlineEntropyTrainer:
         self._size = min(self._size + keep, capacity)
         self.num_added += count
         self._since_round += count
+        return self._train_if_due()
+
+    def _train_if_due(self) -> bool:
+        """A round of updates once ``learning_starts`` transitions are stored and ``train_every``
+        more arrived since the last round."""
         if self._size < max(self.training.learning_starts, 1):
             return False
         if self._since_round < self.training.train_every:

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
+from terl_wrappers.analysis.runs import torch_threads
+
 
 class PeriodicEnv(gym.Env[np.ndarray, np.ndarray]):
     """A phase that advances by a fixed step; observation ``[sin, cos, episode index]``.
@@ -78,3 +80,11 @@ def periodic_env_cls() -> type[PeriodicEnv]:
 @pytest.fixture
 def periodic_policy():
     return periodic_action
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """One torch thread for a module's tests: small updates on a shared 2-core machine gain
+    nothing from a second thread, only contention (use with ``pytest.mark.usefixtures``)."""
+    with torch_threads(1):
+        yield

@@ -20,13 +20,7 @@ from terl_wrappers.integrations.sb3 import TerlCallback, TerlReplayBuffer, TerlV
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_torch_thread():
-    # Small networks on a shared 2-core machine: a second torch thread only adds contention.
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def short_cheetah():

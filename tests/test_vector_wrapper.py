@@ -5,7 +5,6 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
-import torch
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
@@ -16,13 +15,7 @@ from terl_wrappers.wrappers.vector import SKIP_AUTORESET
 LENGTHS = (5, 7, 4)  # staggered episode ends
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_torch_thread():
-    # Small updates on a shared 2-core machine: a second torch thread only adds contention.
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def vector_of_periodic(periodic_env_cls, mode: AutoresetMode) -> SyncVectorEnv:

@@ -39,6 +39,7 @@ import numpy as np
 from terl_wrappers.analysis.runs import POLICY_FILE, TRAJECTORIES_FILE, find_runs, torch_threads
 from terl_wrappers.analysis.stats import CONFIDENCE, average_ci, mean_ci
 from terl_wrappers.envs import make_env
+from terl_wrappers.io import atomic_write_text
 from terl_wrappers.rl.common import ActionScaler, evaluate, load_policy
 
 #: The paper's rounding (decimals) and compressor.
@@ -260,16 +261,11 @@ def measure_compressibility(
                     decimals=decimals,
                 )
             )
-    path = Path(output)
-    path.parent.mkdir(parents=True, exist_ok=True)
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(COLUMNS)
     writer.writerows(r.to_row() for r in rows)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(buffer.getvalue())
-    os.replace(tmp, path)
-    return path
+    return atomic_write_text(output, buffer.getvalue())
 
 
 def read_compression(path: str | os.PathLike[str]) -> list[CompressionResult]:

@@ -43,6 +43,7 @@ from tqdm import tqdm
 from terl_wrappers.analysis.runs import POLICY_FILE, RunInfo, find_runs, task_name, torch_threads
 from terl_wrappers.analysis.stats import CONFIDENCE, average_ci
 from terl_wrappers.envs import make_env
+from terl_wrappers.io import atomic_write_text
 from terl_wrappers.rl.common import ActionScaler, evaluate, load_policy
 from terl_wrappers.wrappers.perturbations import ActionNoise, MassScale, ObservationNoise
 
@@ -226,12 +227,7 @@ def _write_all(path: Path, rows: Sequence[EpisodeResult]) -> None:
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(COLUMNS)
     writer.writerows(r.to_row() for r in rows)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with tmp.open("w") as f:
-        f.write(buffer.getvalue())
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    atomic_write_text(path, buffer.getvalue())
 
 
 def _append(path: Path, rows: Sequence[EpisodeResult]) -> None:

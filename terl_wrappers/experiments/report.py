@@ -37,7 +37,8 @@ from terl_wrappers.experiments.runner import (
     sweep_status,
 )
 from terl_wrappers.experiments.spec import RunSpec, SweepSpec, flag_tokens
-from terl_wrappers.experiments.state import SweepState, atomic_write_text, driver_lock, now
+from terl_wrappers.experiments.state import SweepState, driver_lock, now
+from terl_wrappers.io import atomic_write_text
 
 EVALUATION_MODULE = "terl_wrappers.experiments.evaluation"
 

@@ -19,7 +19,7 @@ from gymnasium import spaces
 from torch import nn
 
 from terl_wrappers.entropy_model import EntropyModelConfig, mlp
-from terl_wrappers.io import atomic_torch_save, load_torch_file
+from terl_wrappers.io import atomic_torch_save, atomic_write, atomic_write_text, load_torch_file
 from terl_wrappers.rl.networks import GaussianEncoder, SquashedGaussianActor
 from terl_wrappers.rl.replay import ReplayBuffer
 
@@ -204,19 +204,14 @@ class EvalResult:
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write an ``.npz``: ``states`` (N, obs_dim), ``actions`` (N, action_dim, the env's
         scale), ``rewards`` (N,), all episodes concatenated, and ``lengths``, ``returns``."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp.npz")
-        np.savez_compressed(
-            tmp,
-            states=self.states,
-            actions=self.actions,
-            rewards=self.rewards,
-            lengths=self.lengths,
-            returns=self.returns,
-        )
-        os.replace(tmp, path)
-        return path
+        arrays = {
+            "states": self.states,
+            "actions": self.actions,
+            "rewards": self.rewards,
+            "lengths": self.lengths,
+            "returns": self.returns,
+        }
+        return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 def evaluate(
@@ -345,8 +340,4 @@ def load_checkpoint(
 
 def write_summary(path: str | os.PathLike[str], summary: dict[str, Any]) -> Path:
     """Write the run's final numbers as JSON (atomically)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, path)
-    return path
+    return atomic_write_text(path, json.dumps(summary, indent=2, sort_keys=True) + "\n")
