@@ -19,6 +19,7 @@ import tyro
 
 from terl_wrappers.rl import (
     Batch,
+    LeanAdam,
     Policy,
     ReplayBuffer,
     RunFolder,
@@ -62,10 +63,9 @@ def main(args: Args) -> dict[str, float]:
     log_temperature = torch.tensor(math.log(args.init_temperature), device=device)
     log_temperature.requires_grad_(args.autotune_temperature)
     target_entropy = -float(action_dim)
-    fused = device.type in ("cpu", "cuda")
-    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.policy_lr, fused=fused)
-    critic_optimizer = torch.optim.Adam(critic.parameters(), lr=args.q_lr, fused=fused)
-    temperature_optimizer = torch.optim.Adam([log_temperature], lr=args.temperature_lr)
+    actor_optimizer = LeanAdam(actor.parameters(), lr=args.policy_lr)
+    critic_optimizer = LeanAdam(critic.parameters(), lr=args.q_lr)
+    temperature_optimizer = LeanAdam([log_temperature], lr=args.temperature_lr)
     rb = ReplayBuffer(obs_dim, action_dim, args.buffer_size, device, seed=args.seed)
 
     # ---- what a checkpoint holds (the replay buffer and the RNGs are added by the loop).
@@ -109,9 +109,11 @@ def main(args: Args) -> dict[str, float]:
             "losses/entropy": -log_pi.detach().mean(),
         }
         if args.autotune_temperature:
-            temperature_loss = -(log_temperature * (log_pi.detach() + target_entropy)).mean()
-            temperature_optimizer.zero_grad(set_to_none=True)
-            temperature_loss.backward()
+            # The gradient of -(log_temperature * (log_pi + target_entropy)).mean(), in closed
+            # form: a backward pass through a one-parameter graph costs more than the step.
+            entropy_gap = (log_pi.detach() + target_entropy).mean()
+            temperature_loss = -log_temperature.detach() * entropy_gap
+            log_temperature.grad = -entropy_gap
             temperature_optimizer.step()
             stats["losses/temperature_loss"] = temperature_loss.detach()
         stats["losses/temperature"] = log_temperature.detach().exp()

@@ -32,6 +32,7 @@ from terl_wrappers.entropy_model import mlp, squash_log_std
 from terl_wrappers.rl import (
     Batch,
     GaussianEncoder,
+    LeanAdam,
     Policy,
     ReplayBuffer,
     RunFolder,
@@ -126,16 +127,14 @@ def main(args: Args) -> dict[str, float]:
     target_entropy = -float(action_dim)
     log_lambda = torch.tensor(math.log(args.lambda_init), device=device, requires_grad=True)
     log_lambda_bound = math.log(args.lambda_max)
-    fused = device.type in ("cpu", "cuda")
     # One objective trains actor, encoder and latent model.
-    actor_optimizer = torch.optim.Adam(
+    actor_optimizer = LeanAdam(
         [*actor.parameters(), *encoder.parameters(), *latent_model.parameters()],
         lr=args.policy_lr,
-        fused=fused,
     )
-    critic_optimizer = torch.optim.Adam(critic.parameters(), lr=args.q_lr, fused=fused)
-    temperature_optimizer = torch.optim.Adam([log_temperature], lr=args.temperature_lr)
-    lambda_optimizer = torch.optim.Adam([log_lambda], lr=args.lambda_lr)
+    critic_optimizer = LeanAdam(critic.parameters(), lr=args.q_lr)
+    temperature_optimizer = LeanAdam([log_temperature], lr=args.temperature_lr)
+    lambda_optimizer = LeanAdam([log_lambda], lr=args.lambda_lr)
     rb = ReplayBuffer(obs_dim, action_dim, args.buffer_size, device, seed=args.seed)
 
     # ---- what a checkpoint holds (the replay buffer and the RNGs are added by the loop).
@@ -197,14 +196,14 @@ def main(args: Args) -> dict[str, float]:
         stats["losses/actor_loss"] = actor_loss.detach()
         stats["losses/entropy"] = -next_log_pi.detach().mean()
         if args.autotune_temperature:
-            temperature_loss = -(log_temperature * (next_log_pi.detach() + target_entropy)).mean()
-            temperature_optimizer.zero_grad(set_to_none=True)
-            temperature_loss.backward()
+            # The gradient of -(log_temperature * (log_pi + target_entropy)).mean(), in closed
+            # form: a backward pass through a one-parameter graph costs more than the step.
+            entropy_gap = (next_log_pi.detach() + target_entropy).mean()
+            log_temperature.grad = -entropy_gap
             temperature_optimizer.step()
-        # Dual ascent: lambda grows while the mean cost is above the budget.
-        lambda_loss = -log_lambda * (kl.detach().mean() - args.kl_budget)
-        lambda_optimizer.zero_grad(set_to_none=True)
-        lambda_loss.backward()
+        # Dual ascent on -log_lambda * (KL - budget), its gradient set in closed form:
+        # lambda grows while the mean cost is above the budget.
+        log_lambda.grad = -(kl.detach().mean() - args.kl_budget)
         lambda_optimizer.step()
         with torch.no_grad():
             log_lambda.clamp_(-log_lambda_bound, log_lambda_bound)

@@ -37,6 +37,7 @@ from terl_wrappers.entropy_model import LOG_2, trajectory_log_q
 from terl_wrappers.rl import (
     Batch,
     EvalResult,
+    LeanAdam,
     Policy,
     ReplayBuffer,
     RunFolder,
@@ -122,18 +123,16 @@ def main(args: Args) -> dict[str, float]:
     log_alpha = torch.tensor(math.log(alpha_init) if alpha_init > 0 else -math.inf, device=device)
     log_alpha.requires_grad_(args.autotune_alpha)
     log_alpha_bounds = (math.log(1e-8), 0.0)
-    fused = device.type in ("cpu", "cuda")
     # One objective trains actor, encoder and predictor: one optimizer, two learning rates.
-    actor_optimizer = torch.optim.Adam(
+    actor_optimizer = LeanAdam(
         [
             {"params": actor.parameters(), "lr": args.policy_lr},
             {"params": model.parameters(), "lr": args.terl_lr},
         ],
-        fused=fused,
     )
-    critic_optimizer = torch.optim.Adam(critic.parameters(), lr=args.q_lr, fused=fused)
-    temperature_optimizer = torch.optim.Adam([log_temperature], lr=args.temperature_lr)
-    alpha_optimizer = torch.optim.Adam([log_alpha], lr=args.alpha_lr)
+    critic_optimizer = LeanAdam(critic.parameters(), lr=args.q_lr)
+    temperature_optimizer = LeanAdam([log_temperature], lr=args.temperature_lr)
+    alpha_optimizer = LeanAdam([log_alpha], lr=args.alpha_lr)
     rb = ReplayBuffer(obs_dim, action_dim, args.buffer_size, device, seed=args.seed)
 
     # ---- what a checkpoint holds (the replay buffer and the RNGs are added by the loop).
@@ -203,16 +202,16 @@ def main(args: Args) -> dict[str, float]:
         stats["losses/entropy"] = -next_log_pi.detach().mean()
         if args.autotune_temperature:
             # Fresh samples at s_{t+1} under both objectives (the literal log_pi is not a sample).
-            temperature_loss = -(log_temperature * (next_log_pi.detach() + target_entropy)).mean()
-            temperature_optimizer.zero_grad(set_to_none=True)
-            temperature_loss.backward()
+            # The gradient of -(log_temperature * (log_pi + target_entropy)).mean(), in closed
+            # form: a backward pass through a one-parameter graph costs more than the step.
+            entropy_gap = (next_log_pi.detach() + target_entropy).mean()
+            log_temperature.grad = -entropy_gap
             temperature_optimizer.step()
         if args.autotune_alpha:
-            # Dual ascent: alpha grows while the bits per step exceed the target.
+            # Dual ascent on -log_alpha * (bits - target), its gradient set in closed form:
+            # alpha grows while the bits per step exceed the target.
             bits = -log_q.detach().mean() / LOG_2
-            alpha_loss = -log_alpha * (bits - args.target_bits)
-            alpha_optimizer.zero_grad(set_to_none=True)
-            alpha_loss.backward()
+            log_alpha.grad = -(bits - args.target_bits)
             alpha_optimizer.step()
             with torch.no_grad():
                 log_alpha.clamp_(*log_alpha_bounds)

@@ -9,6 +9,7 @@ from gymnasium import spaces
 
 from terl_wrappers.rl import (
     ActionScaler,
+    LeanAdam,
     Policy,
     ReplayBuffer,
     SquashedGaussianActor,
@@ -184,3 +185,65 @@ def test_run_checkpoint_round_trip_and_foreign_checkpoints(tmp_path):
     with pytest.raises(ValueError, match="not a terl-wrappers run checkpoint"):
         torch.save({"x": 1}, tmp_path / "x.pt")
         load_checkpoint(tmp_path / "x.pt", stateful={}, replay=rb, np_rng=rng)
+
+
+def _adam_pair(seed: int) -> tuple[list[torch.nn.Module], list[torch.optim.Optimizer]]:
+    """The same two-group set-up under torch's fused Adam and under LeanAdam."""
+    torch.manual_seed(seed)
+    nets = [TwinQ(obs_dim=4, action_dim=2, hidden_dim=8) for _ in range(2)]
+    nets[1].load_state_dict(nets[0].state_dict())
+    optimizers = []
+    for make, net in zip((torch.optim.Adam, LeanAdam), nets, strict=True):
+        groups = [
+            {"params": list(net.weights), "lr": 1e-2, "weight_decay": 1e-3},
+            {"params": net.biases.parameters(), "lr": 3e-3},  # a generator, as scripts pass
+        ]
+        kwargs = {"fused": True} if make is torch.optim.Adam else {}
+        optimizers.append(make(groups, betas=(0.8, 0.99), eps=1e-6, **kwargs))
+    return nets, optimizers
+
+
+def _step_both(nets, optimizers, steps: int, skip_last_bias: bool) -> None:
+    for _ in range(steps):
+        obs, action = torch.randn(5, 4), torch.randn(5, 2)
+        for net, optimizer in zip(nets, optimizers, strict=True):
+            optimizer.zero_grad(set_to_none=True)
+            net(obs, action).pow(2).sum().backward()
+            if skip_last_bias:
+                net.biases[-1].grad = None  # a parameter without a gradient is left alone
+            optimizer.step()
+
+
+def test_lean_adam_matches_torch_fused_adam_bit_for_bit():
+    nets, optimizers = _adam_pair(seed=3)
+    _step_both(nets, optimizers, steps=5, skip_last_bias=True)
+    _step_both(nets, optimizers, steps=5, skip_last_bias=False)
+    for reference, lean in zip(nets[0].parameters(), nets[1].parameters(), strict=True):
+        assert torch.equal(reference, lean)
+    assert not torch.equal(nets[0].biases[-1], torch.zeros_like(nets[0].biases[-1]))
+
+
+def test_lean_adam_state_dict_loads_into_torch_adam_and_back():
+    nets, optimizers = _adam_pair(seed=4)
+    _step_both(nets, optimizers, steps=3, skip_last_bias=False)
+    # Swap the optimizers' states: each must continue exactly where the other stood.
+    states = [optimizer.state_dict() for optimizer in optimizers]
+    optimizers[0].load_state_dict(states[1])
+    optimizers[1].load_state_dict(states[0])
+    _step_both(nets, optimizers, steps=3, skip_last_bias=False)
+    for reference, lean in zip(nets[0].parameters(), nets[1].parameters(), strict=True):
+        assert torch.equal(reference, lean)
+
+
+def test_lean_adam_refuses_a_closure():
+    weight = torch.nn.Parameter(torch.ones(2))
+    with pytest.raises(ValueError, match="closure"):
+        LeanAdam([weight]).step(lambda: weight.sum())
+
+
+def test_lean_adam_is_plain_adam_on_a_device_without_the_fused_kernel():
+    weight = torch.nn.Parameter(torch.ones(2, device="meta"))
+    optimizer = LeanAdam([weight], lr=0.1)
+    assert not optimizer.fused_step
+    assert not optimizer.defaults["fused"]
+    assert LeanAdam([torch.nn.Parameter(torch.ones(2))]).fused_step

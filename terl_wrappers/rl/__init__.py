@@ -21,6 +21,7 @@ from terl_wrappers.rl.networks import (
     gaussian_kl,
     soft_update,
 )
+from terl_wrappers.rl.optim import LeanAdam
 from terl_wrappers.rl.replay import Batch, ReplayBuffer
 from terl_wrappers.rl.run import RunFolder, RunLogger, setup_torch
 from terl_wrappers.rl.sequence_prior import CompressionCost
@@ -32,6 +33,7 @@ __all__ = [
     "CompressionCost",
     "EvalResult",
     "GaussianEncoder",
+    "LeanAdam",
     "Policy",
     "ReplayBuffer",
     "RunFolder",

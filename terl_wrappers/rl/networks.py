@@ -165,8 +165,8 @@ def squashed_log_prob(
 class TwinQ(nn.Module):
     """Two Q-networks evaluated as one batched network.
 
-    The members' weights are stacked, so each layer is one batched matrix product instead of
-    two; the first layer is a single matrix product over the shared input. ``forward`` returns
+    The members' weights are stacked, so each layer is one batched matrix product (bias
+    included) instead of two products and two additions. ``forward`` returns
     shape ``(2, B)``; take ``.min(0)`` for the clipped double-Q value.
 
     Args:
@@ -205,13 +205,11 @@ class TwinQ(nn.Module):
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Q-values of all members, shape ``(num_critics, B)``."""
-        x = torch.cat([obs, action], dim=-1)
-        e, (d_in, d_out) = self.num_critics, self.weights[0].shape[1:]
-        # Shared input: one (B, in) x (in, E*out) product for the first layer of every member.
-        first = self.weights[0].permute(1, 0, 2).reshape(d_in, e * d_out)
-        h = (x @ first).view(-1, e, d_out).transpose(0, 1) + self.biases[0]
-        for weight, bias in zip(self.weights[1:], self.biases[1:], strict=True):
-            h = torch.baddbmm(bias, h.relu_(), weight)
+        # The shared input is broadcast to every member (a view, not a copy), so every layer is
+        # one batched product whose output is contiguous, with the bias added in the same call.
+        h = torch.cat([obs, action], dim=-1).expand(self.num_critics, -1, -1)
+        for layer, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
+            h = torch.baddbmm(bias, h.relu_() if layer else h, weight)
         return h.squeeze(-1)
 
 

@@ -1,0 +1,103 @@
+"""A lean fused Adam for the SAC scripts' many small optimizer steps."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+import torch
+
+FUSED_DEVICES = ("cpu", "cuda")
+"""Devices with torch's fused Adam kernel."""
+
+
+class LeanAdam(torch.optim.Adam):
+    """``torch.optim.Adam(fused=True)`` with a step that is one fused kernel call per group.
+
+    SAC takes one to four optimizer steps per environment step on networks of a few hundred
+    thousand weights, so the bookkeeping around the kernel in ``Adam.step`` (capture checks,
+    dtype grouping, fallbacks) costs as much as the kernel itself. This step calls the same
+    kernel with the same arguments: the update and the state dict are identical to
+    ``Adam(fused=True)``'s, so the two load each other's checkpoints. Supported: ``lr``, ``betas``,
+    ``eps``, ``weight_decay``. Where a parameter is on a device without the fused kernel (MPS,
+    say), it is plain ``torch.optim.Adam`` instead.
+
+    Args:
+        params: Parameters or parameter groups, as for ``torch.optim.Adam``.
+        lr: Learning rate.
+        betas: Decay rates of the first and second moment estimates.
+        eps: Added to the denominator.
+        weight_decay: L2 penalty (Adam's, not AdamW's).
+
+    Attributes:
+        fused_step: Whether steps call the fused kernel (every parameter on a CPU or CUDA
+            device) rather than ``torch.optim.Adam``'s own step.
+
+    Example:
+        >>> import torch
+        >>> weight = torch.nn.Parameter(torch.ones(3))
+        >>> optimizer = LeanAdam([weight], lr=0.1)
+        >>> (weight**2).sum().backward()
+        >>> optimizer.step()
+        >>> weight.detach()  # Adam's first step moves every weight by lr
+        tensor([0.9000, 0.9000, 0.9000])
+    """
+
+    def __init__(
+        self,
+        params: Iterable[torch.Tensor] | Iterable[dict[str, Any]],
+        lr: float = 1e-3,
+        betas: tuple[float, float] = (0.9, 0.999),
+        eps: float = 1e-8,
+        weight_decay: float = 0.0,
+    ) -> None:
+        # Groups' "params" may be generators: materialize them before looking at devices.
+        groups = [{**g, "params": list(g["params"])} if isinstance(g, dict) else g for g in params]
+        tensors = [p for g in groups for p in (g["params"] if isinstance(g, dict) else [g])]
+        self.fused_step = all(p.device.type in FUSED_DEVICES for p in tensors)
+        super().__init__(
+            groups, lr=lr, betas=betas, eps=eps, weight_decay=weight_decay, fused=self.fused_step
+        )
+
+    @torch.no_grad()
+    def step(self, closure: None = None) -> None:  # type: ignore[override]
+        """One Adam update of every parameter that has a gradient."""
+        if closure is not None:
+            raise ValueError("LeanAdam.step takes no closure")
+        if not self.fused_step:
+            super().step()
+            return
+        for group in self.param_groups:
+            params, grads, exp_avgs, exp_avg_sqs, steps = [], [], [], [], []
+            for p in group["params"]:
+                if p.grad is None:
+                    continue
+                state = self.state[p]
+                if not state:  # what Adam(fused=True) creates at a parameter's first step
+                    state["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
+                    state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                    state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                params.append(p)
+                grads.append(p.grad)
+                exp_avgs.append(state["exp_avg"])
+                exp_avg_sqs.append(state["exp_avg_sq"])
+                steps.append(state["step"])
+            if not params:
+                continue
+            torch._foreach_add_(steps, 1.0)
+            beta1, beta2 = group["betas"]
+            torch._fused_adam_(
+                params,
+                grads,
+                exp_avgs,
+                exp_avg_sqs,
+                [],
+                steps,
+                amsgrad=False,
+                lr=group["lr"],
+                beta1=beta1,
+                beta2=beta2,
+                weight_decay=group["weight_decay"],
+                eps=group["eps"],
+                maximize=False,
+            )
