@@ -24,7 +24,9 @@ point CleanRL logs (the largest multiple of 100 below learning_starts + steps), 
 SPS = (end - start) / (wall_time[end] - wall_time[start]). No evaluation falls inside the window:
 CleanRL has none, and the project scripts evaluate (one episode) only after their last log point.
 Runs are interleaved (A B C A B C ...) so that machine noise hits all alike; the table reports the
-median per contender and the ratios sac / CleanRL and sac_terl / CleanRL against their targets.
+median per contender, the ratios of the medians (sac / CleanRL, sac_terl / CleanRL, the baselines
+/ sac.py) against their targets, and the same ratio within each repeat, whose spread shows how
+much the machine drifted.
 Each keeps its own update schedule: CleanRL updates the actor twice every second step and the
 targets every step; the project scripts (the TERL paper's table) once and every second step.
 ``--threads N`` sets OMP_NUM_THREADS and MKL_NUM_THREADS for all of them (and the scripts'
@@ -255,20 +257,24 @@ def table(runs: list[Contender], sps: dict[str, list[float]]) -> str:
         return f"{medians[name] / medians[against]:.2f}x" if against in medians else "-"
 
     lines = [
-        "| contender | median SPS | runs | vs CleanRL | vs sac.py | target |",
-        "|---|---:|---|---:|---:|---|",
+        "| contender | median SPS | runs | vs CleanRL | vs sac.py | target | per-repeat ratios |",
+        "|---|---:|---|---:|---:|---|---|",
     ]
     for contender in runs:
         name, target, against = contender.name, contender.target, contender.against
-        verdict = "-"
+        verdict, paired = "-", "-"
         if target is not None and against in medians:
             met = medians[name] / medians[against] >= target
             short = "CleanRL" if against == CLEANRL else against
             verdict = f"{target:.1f}x {short} ({'met' if met else 'missed'})"
+            # Runs of one repeat ran next to each other, so these pairs share the machine's mood.
+            paired = ", ".join(
+                f"{mine / theirs:.2f}" for mine, theirs in zip(sps[name], sps[against], strict=True)
+            )
         values = ", ".join(f"{value:.1f}" for value in sps[name])
         lines.append(
             f"| {name} | {medians[name]:.1f} | {values} | {ratio(name, CLEANRL)} | "
-            f"{ratio(name, SAC)} | {verdict} |"
+            f"{ratio(name, SAC)} | {verdict} | {paired} |"
         )
     return "\n".join(lines)
 
