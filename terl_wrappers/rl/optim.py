@@ -15,8 +15,9 @@ class LeanAdam(torch.optim.Adam):
     """``torch.optim.Adam(fused=True)`` with a step that is one fused kernel call per group.
 
     SAC takes one to four optimizer steps per environment step on networks of a few hundred
-    thousand weights, so the bookkeeping around the kernel in ``Adam.step`` (capture checks,
-    dtype grouping, fallbacks) costs as much as the kernel itself. This step calls the same
+    thousand weights, where the bookkeeping around the kernel in ``Adam.step`` (capture checks,
+    dtype grouping, fallbacks) is a large share: on the project's CPU, 238 against 166 us per
+    critic step, of which the kernel takes 100 or more. This step calls the same
     kernel with the same arguments: the update and the state dict are identical to
     ``Adam(fused=True)``'s, so the two load each other's checkpoints. Supported: ``lr``, ``betas``,
     ``eps``, ``weight_decay``. Where a parameter is on a device without the fused kernel (MPS,
