@@ -29,8 +29,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
+
+from terl_wrappers.entropy_model import mlp
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = ("sac.py", "sac_terl.py", "sac_lzsac.py", "sac_rpc.py")
@@ -80,26 +81,18 @@ def script_flops(script: str, env_id: str, output_dir: str) -> tuple[float, int,
 def cleanrl_flops(obs_dim: int, action_dim: int) -> float:
     """FLOPs per env step of CleanRL's SAC schedule with its network shapes."""
 
-    def q_net() -> nn.Module:
-        return nn.Sequential(
-            nn.Linear(obs_dim + action_dim, HIDDEN),
-            nn.ReLU(),
-            nn.Linear(HIDDEN, HIDDEN),
-            nn.ReLU(),
-            nn.Linear(HIDDEN, 1),
-        )
-
-    trunk = nn.Sequential(
-        nn.Linear(obs_dim, HIDDEN), nn.ReLU(), nn.Linear(HIDDEN, HIDDEN), nn.ReLU()
+    # CleanRL's critics and actor have the project's MLP shapes (its actor's two heads are one
+    # 2 * action_dim head here, the same products).
+    qf1, qf2, qf1_target, qf2_target = (
+        mlp(obs_dim + action_dim, HIDDEN, 1, num_layers=3) for _ in range(4)
     )
-    mean_head, log_std_head = nn.Linear(HIDDEN, action_dim), nn.Linear(HIDDEN, action_dim)
-    qf1, qf2, qf1_target, qf2_target = q_net(), q_net(), q_net(), q_net()
+    actor = mlp(obs_dim, HIDDEN, 2 * action_dim, num_layers=3)
     obs, next_obs = torch.randn(BATCH, obs_dim), torch.randn(BATCH, obs_dim)
     action = torch.rand(BATCH, action_dim) * 2 - 1
 
     def policy(x: torch.Tensor) -> torch.Tensor:
-        h = trunk(x)
-        return torch.tanh(mean_head(h) + log_std_head(h).exp() * torch.randn(BATCH, action_dim))
+        mean, log_std = actor(x).chunk(2, dim=-1)
+        return torch.tanh(mean + log_std.exp() * torch.randn_like(mean))
 
     def critic_update() -> None:
         with torch.no_grad():

@@ -26,6 +26,7 @@ from terl_wrappers.rl import (
     SACArgs,
     SquashedGaussianActor,
     TwinQ,
+    dual_step,
     finish,
     make_envs,
     setup_torch,
@@ -109,12 +110,9 @@ def main(args: Args) -> dict[str, float]:
             "losses/entropy": -log_pi.detach().mean(),
         }
         if args.autotune_temperature:
-            # The gradient of -(log_temperature * (log_pi + target_entropy)).mean(), in closed
-            # form: a backward pass through a one-parameter graph costs more than the step.
             entropy_gap = (log_pi.detach() + target_entropy).mean()
             temperature_loss = -log_temperature.detach() * entropy_gap
-            log_temperature.grad = -entropy_gap
-            temperature_optimizer.step()
+            dual_step(temperature_optimizer, log_temperature, entropy_gap)
             stats["losses/temperature_loss"] = temperature_loss.detach()
         stats["losses/temperature"] = log_temperature.detach().exp()
         return stats

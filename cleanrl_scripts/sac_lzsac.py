@@ -37,6 +37,7 @@ from terl_wrappers.rl import (
     SACArgs,
     SquashedGaussianActor,
     TwinQ,
+    dual_step,
     finish,
     make_envs,
     setup_torch,
@@ -151,11 +152,8 @@ def main(args: Args) -> dict[str, float]:
             "lz/bytes_per_action": -action_cost.mean(),
         }
         if args.autotune_temperature:
-            # The gradient of -(log_temperature * (log_pi + target_entropy)).mean(), in closed
-            # form: a backward pass through a one-parameter graph costs more than the step.
             entropy_gap = (log_pi.detach() + target_entropy).mean()
-            log_temperature.grad = -entropy_gap
-            temperature_optimizer.step()
+            dual_step(temperature_optimizer, log_temperature, entropy_gap)
         stats["losses/temperature"] = log_temperature.detach().exp()
         return stats
 

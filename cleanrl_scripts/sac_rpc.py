@@ -39,6 +39,7 @@ from terl_wrappers.rl import (
     SACArgs,
     SquashedGaussianActor,
     TwinQ,
+    dual_step,
     finish,
     gaussian_kl,
     make_envs,
@@ -196,15 +197,10 @@ def main(args: Args) -> dict[str, float]:
         stats["losses/actor_loss"] = actor_loss.detach()
         stats["losses/entropy"] = -next_log_pi.detach().mean()
         if args.autotune_temperature:
-            # The gradient of -(log_temperature * (log_pi + target_entropy)).mean(), in closed
-            # form: a backward pass through a one-parameter graph costs more than the step.
             entropy_gap = (next_log_pi.detach() + target_entropy).mean()
-            log_temperature.grad = -entropy_gap
-            temperature_optimizer.step()
-        # Dual ascent on -log_lambda * (KL - budget), its gradient set in closed form:
-        # lambda grows while the mean cost is above the budget.
-        log_lambda.grad = -(kl.detach().mean() - args.kl_budget)
-        lambda_optimizer.step()
+            dual_step(temperature_optimizer, log_temperature, entropy_gap)
+        # Dual ascent: lambda grows while the mean cost is above the budget.
+        dual_step(lambda_optimizer, log_lambda, kl.detach().mean() - args.kl_budget)
         with torch.no_grad():
             log_lambda.clamp_(-log_lambda_bound, log_lambda_bound)
         stats["losses/temperature"] = log_temperature.detach().exp()

@@ -44,6 +44,7 @@ from terl_wrappers.rl import (
     SACArgs,
     SquashedGaussianActor,
     TwinQ,
+    dual_step,
     finish,
     make_envs,
     setup_torch,
@@ -202,17 +203,12 @@ def main(args: Args) -> dict[str, float]:
         stats["losses/entropy"] = -next_log_pi.detach().mean()
         if args.autotune_temperature:
             # Fresh samples at s_{t+1} under both objectives (the literal log_pi is not a sample).
-            # The gradient of -(log_temperature * (log_pi + target_entropy)).mean(), in closed
-            # form: a backward pass through a one-parameter graph costs more than the step.
             entropy_gap = (next_log_pi.detach() + target_entropy).mean()
-            log_temperature.grad = -entropy_gap
-            temperature_optimizer.step()
+            dual_step(temperature_optimizer, log_temperature, entropy_gap)
         if args.autotune_alpha:
-            # Dual ascent on -log_alpha * (bits - target), its gradient set in closed form:
-            # alpha grows while the bits per step exceed the target.
+            # Dual ascent: alpha grows while the bits per step exceed the target.
             bits = -log_q.detach().mean() / LOG_2
-            log_alpha.grad = -(bits - args.target_bits)
-            alpha_optimizer.step()
+            dual_step(alpha_optimizer, log_alpha, bits - args.target_bits)
             with torch.no_grad():
                 log_alpha.clamp_(*log_alpha_bounds)
         stats["losses/temperature"] = log_temperature.detach().exp()

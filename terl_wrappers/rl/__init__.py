@@ -21,7 +21,7 @@ from terl_wrappers.rl.networks import (
     gaussian_kl,
     soft_update,
 )
-from terl_wrappers.rl.optim import LeanAdam
+from terl_wrappers.rl.optim import LeanAdam, dual_step
 from terl_wrappers.rl.replay import Batch, ReplayBuffer
 from terl_wrappers.rl.run import RunFolder, RunLogger, setup_torch
 from terl_wrappers.rl.sequence_prior import CompressionCost
@@ -41,6 +41,7 @@ __all__ = [
     "SACArgs",
     "SquashedGaussianActor",
     "TwinQ",
+    "dual_step",
     "episode_seed",
     "evaluate",
     "finish",
