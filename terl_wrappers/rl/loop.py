@@ -211,6 +211,8 @@ def finish(
         f"{script} on {args.env_id}: final evaluation return {result.mean_return:.1f} "
         f"+- {result.returns.std():.1f} over {args.eval_episodes} episodes{message}\n"
         f"  logs:         tensorboard --logdir {folder.path}\n"
+        f"  plots:        terl plot learning {folder.path} --tag charts/episodic_return "
+        f"-o {folder.path / 'returns'}\n"
         f"  policy:       {folder.model}\n"
         f"  trajectories: {folder.trajectories}"
     )
