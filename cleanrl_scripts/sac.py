@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 import tyro
+from torch import nn
 
 from terl_wrappers.rl import (
     Batch,
@@ -25,6 +26,7 @@ from terl_wrappers.rl import (
     RunFolder,
     SACArgs,
     SquashedGaussianActor,
+    Stats,
     TwinQ,
     dual_step,
     finish,
@@ -80,7 +82,7 @@ def main(args: Args) -> dict[str, float]:
         "temperature_optimizer": temperature_optimizer,
     }
 
-    def update_critic(data: Batch) -> dict[str, torch.Tensor]:
+    def update_critic(data: Batch) -> Stats:
         temperature = log_temperature.detach().exp()
         with torch.no_grad():
             next_action, next_log_pi = actor.sample(data.next_obs)
@@ -89,13 +91,15 @@ def main(args: Args) -> dict[str, float]:
                 next_q - temperature * next_log_pi
             )
         q = critic(data.obs, data.action)
-        critic_loss = (q - target_q).pow(2).mean(1).sum()
+        # Each member's mean squared TD error, summed over the members.
+        critic_loss = critic.num_critics * nn.functional.mse_loss(q, target_q.expand_as(q))
         critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
         critic_optimizer.step()
-        return {"losses/critic_loss": critic_loss.detach(), "losses/q_mean": q.detach().mean()}
+        # Statistics as callables: the loop computes them only on logging steps.
+        return {"losses/critic_loss": lambda: critic_loss, "losses/q_mean": lambda: q.mean()}
 
-    def update_actor(obs: torch.Tensor) -> dict[str, torch.Tensor]:
+    def update_actor(obs: torch.Tensor) -> Stats:
         temperature = log_temperature.detach().exp()
         action, log_pi = actor.sample(obs)
         critic.requires_grad_(False)  # gradients flow through Q to the action only
@@ -106,18 +110,18 @@ def main(args: Args) -> dict[str, float]:
         actor_loss.backward()
         actor_optimizer.step()
         stats = {
-            "losses/actor_loss": actor_loss.detach(),
-            "losses/entropy": -log_pi.detach().mean(),
+            "losses/actor_loss": lambda: actor_loss,
+            "losses/entropy": lambda: -log_pi.mean(),
         }
         if args.autotune_temperature:
             entropy_gap = (log_pi.detach() + target_entropy).mean()
             temperature_loss = -log_temperature.detach() * entropy_gap
             dual_step(temperature_optimizer, log_temperature, entropy_gap)
-            stats["losses/temperature_loss"] = temperature_loss.detach()
-        stats["losses/temperature"] = log_temperature.detach().exp()
+            stats["losses/temperature_loss"] = lambda: temperature_loss
+        stats["losses/temperature"] = lambda: log_temperature.exp()
         return stats
 
-    def update(global_step: int) -> dict[str, torch.Tensor]:
+    def update(global_step: int) -> Stats:
         """One SAC step: the critic every step, actor and targets every 2 (the paper's table)."""
         data = rb.sample(args.batch_size)
         stats = update_critic(data)

@@ -26,6 +26,7 @@ from typing import Literal
 import numpy as np
 import torch
 import tyro
+from torch import nn
 
 from terl_wrappers.rl import (
     Batch,
@@ -36,6 +37,7 @@ from terl_wrappers.rl import (
     RunFolder,
     SACArgs,
     SquashedGaussianActor,
+    Stats,
     TwinQ,
     dual_step,
     finish,
@@ -111,9 +113,7 @@ def main(args: Args) -> dict[str, float]:
         costs = cost(history, valid, action.detach().cpu().numpy())
         return torch.from_numpy(costs).to(action.device)
 
-    def update_critic(
-        data: Batch, history: np.ndarray, valid: np.ndarray
-    ) -> dict[str, torch.Tensor]:
+    def update_critic(data: Batch, history: np.ndarray, valid: np.ndarray) -> Stats:
         temperature = log_temperature.detach().exp()
         with torch.no_grad():
             next_action, next_log_pi = actor.sample(data.next_obs)
@@ -123,19 +123,19 @@ def main(args: Args) -> dict[str, float]:
                 next_q - temperature * next_log_pi + bonus
             )
         q = critic(data.obs, data.action)
-        critic_loss = (q - target_q).pow(2).mean(1).sum()
+        # Each member's mean squared TD error, summed over the members.
+        critic_loss = critic.num_critics * nn.functional.mse_loss(q, target_q.expand_as(q))
         critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
         critic_optimizer.step()
+        # Statistics as callables: the loop computes them only on logging steps.
         return {
-            "losses/critic_loss": critic_loss.detach(),
-            "losses/q_mean": q.detach().mean(),
-            "lz/bonus": bonus.mean(),
+            "losses/critic_loss": lambda: critic_loss,
+            "losses/q_mean": lambda: q.mean(),
+            "lz/bonus": lambda: bonus.mean(),
         }
 
-    def update_actor(
-        obs: torch.Tensor, history: np.ndarray, valid: np.ndarray
-    ) -> dict[str, torch.Tensor]:
+    def update_actor(obs: torch.Tensor, history: np.ndarray, valid: np.ndarray) -> Stats:
         temperature = log_temperature.detach().exp()
         action, log_pi = actor.sample(obs)
         critic.requires_grad_(False)  # gradients flow through Q to the action only
@@ -147,17 +147,17 @@ def main(args: Args) -> dict[str, float]:
         actor_loss.backward()
         actor_optimizer.step()
         stats = {
-            "losses/actor_loss": actor_loss.detach(),
-            "losses/entropy": -log_pi.detach().mean(),
-            "lz/bytes_per_action": -action_cost.mean(),
+            "losses/actor_loss": lambda: actor_loss,
+            "losses/entropy": lambda: -log_pi.mean(),
+            "lz/bytes_per_action": lambda: -action_cost.mean(),
         }
         if args.autotune_temperature:
             entropy_gap = (log_pi.detach() + target_entropy).mean()
             dual_step(temperature_optimizer, log_temperature, entropy_gap)
-        stats["losses/temperature"] = log_temperature.detach().exp()
+        stats["losses/temperature"] = lambda: log_temperature.exp()
         return stats
 
-    def update(global_step: int) -> dict[str, torch.Tensor]:
+    def update(global_step: int) -> Stats:
         """One LZ-SAC step: a fresh history length, the batch's action windows, then SAC's order."""
         idx = rb.sample_indices(args.batch_size)
         data = rb.gather(idx)
@@ -170,7 +170,7 @@ def main(args: Args) -> dict[str, float]:
             stats.update(update_actor(data.obs, windows[:, :-1], before_t))
         if global_step % args.target_network_frequency == 0:
             soft_update(critic_target, critic, args.tau)
-        stats["lz/history_length"] = torch.tensor(float(length))
+        stats["lz/history_length"] = float(length)
         return stats
 
     # ---- the loop (act, store, update once per step after learning_starts, evaluate, checkpoint).

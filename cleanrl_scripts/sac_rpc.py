@@ -38,6 +38,7 @@ from terl_wrappers.rl import (
     RunFolder,
     SACArgs,
     SquashedGaussianActor,
+    Stats,
     TwinQ,
     dual_step,
     finish,
@@ -153,7 +154,7 @@ def main(args: Args) -> dict[str, float]:
         "lambda_optimizer": lambda_optimizer,
     }
 
-    def joint_update(data: Batch, actor_step: bool) -> dict[str, torch.Tensor]:
+    def joint_update(data: Batch, actor_step: bool) -> Stats:
         temperature, lam = log_temperature.detach().exp(), log_lambda.detach().exp()
         # Encoder, latent model and policy at s_t and s_{t+1}; with gradients on actor steps,
         # whose objective reuses them (the critic's target only reads them, detached).
@@ -174,14 +175,16 @@ def main(args: Args) -> dict[str, float]:
                 next_q - temperature * next_log_pi.detach()
             )
         q = critic(data.obs, data.action)
-        critic_loss = (q - target_q).pow(2).mean(1).sum()
+        # Each member's mean squared TD error, summed over the members.
+        critic_loss = critic.num_critics * nn.functional.mse_loss(q, target_q.expand_as(q))
         critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
         critic_optimizer.step()
+        # Statistics as callables: the loop computes them only on logging steps.
         stats = {
-            "losses/critic_loss": critic_loss.detach(),
-            "losses/q_mean": q.detach().mean(),
-            "rpc/kl": kl.detach().mean(),
+            "losses/critic_loss": lambda: critic_loss,
+            "losses/q_mean": lambda: q.mean(),
+            "rpc/kl": lambda: kl.mean(),
         }
         if not actor_step:
             return stats
@@ -194,8 +197,8 @@ def main(args: Args) -> dict[str, float]:
         actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
         actor_optimizer.step()
-        stats["losses/actor_loss"] = actor_loss.detach()
-        stats["losses/entropy"] = -next_log_pi.detach().mean()
+        stats["losses/actor_loss"] = lambda: actor_loss
+        stats["losses/entropy"] = lambda: -next_log_pi.mean()
         if args.autotune_temperature:
             entropy_gap = (next_log_pi.detach() + target_entropy).mean()
             dual_step(temperature_optimizer, log_temperature, entropy_gap)
@@ -203,11 +206,11 @@ def main(args: Args) -> dict[str, float]:
         dual_step(lambda_optimizer, log_lambda, kl.detach().mean() - args.kl_budget)
         with torch.no_grad():
             log_lambda.clamp_(-log_lambda_bound, log_lambda_bound)
-        stats["losses/temperature"] = log_temperature.detach().exp()
-        stats["rpc/lambda"] = log_lambda.detach().exp()
+        stats["losses/temperature"] = lambda: log_temperature.exp()
+        stats["rpc/lambda"] = lambda: log_lambda.exp()
         return stats
 
-    def update(global_step: int) -> dict[str, torch.Tensor]:
+    def update(global_step: int) -> Stats:
         """One RPC step: critic every step; actor, encoder, model, lambda and targets every 2."""
         actor_step = global_step % args.policy_frequency == 0
         stats = joint_update(rb.sample(args.batch_size), actor_step)

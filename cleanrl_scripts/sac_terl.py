@@ -31,6 +31,7 @@ from typing import Literal
 import numpy as np
 import torch
 import tyro
+from torch import nn
 
 from terl_wrappers import EntropyModelConfig, TrajectoryEntropyModel, paper_alpha
 from terl_wrappers.entropy_model import LOG_2, trajectory_log_q
@@ -43,6 +44,7 @@ from terl_wrappers.rl import (
     RunFolder,
     SACArgs,
     SquashedGaussianActor,
+    Stats,
     TwinQ,
     dual_step,
     finish,
@@ -150,14 +152,21 @@ def main(args: Args) -> dict[str, float]:
         "alpha_optimizer": alpha_optimizer,
     }
 
-    def joint_update(data: Batch, actor_step: bool) -> dict[str, torch.Tensor]:
+    def joint_update(data: Batch, actor_step: bool) -> Stats:
         temperature, alpha = log_temperature.detach().exp(), log_alpha.detach().exp()
         # Encoder, predictor and policy at s_t and s_{t+1}; with gradients on actor steps, whose
         # objective reuses them (the critic's target only reads them, detached).
         with torch.set_grad_enabled(actor_step):
-            z, next_z = model.encode(torch.cat([data.obs, data.next_obs])).chunk(2)
+            latent = model.encode(torch.cat([data.obs, data.next_obs]))
+            z, next_z = latent.chunk(2)
             log_q = model.log_prob_latent(z, data.action, next_z, data.prev_action)
-            next_action, next_log_pi = actor.sample(next_z)
+            if actor_step and args.actor_objective == "resampled":
+                # a~_{t+1} and the objective's fresh a~_t ~ pi(.|z_t) in one pass over [z; z'].
+                actions, log_pis = actor.sample(latent)
+                next_action = actions[len(z) :]
+                log_pi, next_log_pi = log_pis.chunk(2)
+            else:
+                next_action, next_log_pi = actor.sample(next_z)
 
         # ---- critic: SAC's TD loss with r* = r + alpha log q(a_t | z_t, z_{t+1}, a_{t-1}).
         with torch.no_grad():
@@ -168,16 +177,18 @@ def main(args: Args) -> dict[str, float]:
                 next_q - temperature * next_log_pi.detach()
             )
         q = critic(data.obs, data.action)
-        critic_loss = (q - target_q).pow(2).mean(1).sum()
+        # Each member's mean squared TD error, summed over the members.
+        critic_loss = critic.num_critics * nn.functional.mse_loss(q, target_q.expand_as(q))
         critic_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
         critic_optimizer.step()
+        # Statistics as callables: the loop computes them only on logging steps.
         stats = {
-            "losses/critic_loss": critic_loss.detach(),
-            "losses/q_mean": q.detach().mean(),
-            "terl/log_q": log_q.detach().mean(),
-            "terl/bits_per_step": -log_q.detach().mean() / LOG_2,
-            "terl/bonus_share": bonus.abs().mean() / (reward_star.abs().mean() + 1e-12),
+            "losses/critic_loss": lambda: critic_loss,
+            "losses/q_mean": lambda: q.mean(),
+            "terl/log_q": lambda: log_q.mean(),
+            "terl/bits_per_step": lambda: -log_q.mean() / LOG_2,
+            "terl/bonus_share": lambda: bonus.abs().mean() / (reward_star.abs().mean() + 1e-12),
         }
         if not actor_step:
             return stats
@@ -185,8 +196,7 @@ def main(args: Args) -> dict[str, float]:
         # ---- actor, encoder and predictor: the paper's joint objective, maximized.
         if args.actor_objective == "literal":
             log_pi = actor.log_prob(z, data.action)  # the replayed a_t, as the paper writes it
-        else:
-            log_pi = actor.sample(z)[1]  # a fresh a~_t ~ pi(.|z_t)
+        # (resampled: log_pi is that of the fresh a~_t, drawn above with a~_{t+1})
         critic.requires_grad_(False)  # Q passes gradients to the action, not to itself
         next_q_online = critic(data.next_obs, next_action).min(0).values
         critic.requires_grad_(True)
@@ -199,8 +209,8 @@ def main(args: Args) -> dict[str, float]:
         actor_optimizer.zero_grad(set_to_none=True)
         actor_loss.backward()
         actor_optimizer.step()
-        stats["losses/actor_loss"] = actor_loss.detach()
-        stats["losses/entropy"] = -next_log_pi.detach().mean()
+        stats["losses/actor_loss"] = lambda: actor_loss
+        stats["losses/entropy"] = lambda: -next_log_pi.mean()
         if args.autotune_temperature:
             # Fresh samples at s_{t+1} under both objectives (the literal log_pi is not a sample).
             entropy_gap = (next_log_pi.detach() + target_entropy).mean()
@@ -211,11 +221,11 @@ def main(args: Args) -> dict[str, float]:
             dual_step(alpha_optimizer, log_alpha, bits - args.target_bits)
             with torch.no_grad():
                 log_alpha.clamp_(*log_alpha_bounds)
-        stats["losses/temperature"] = log_temperature.detach().exp()
-        stats["terl/alpha"] = log_alpha.detach().exp()
+        stats["losses/temperature"] = lambda: log_temperature.exp()
+        stats["terl/alpha"] = lambda: log_alpha.exp()
         return stats
 
-    def update(global_step: int) -> dict[str, torch.Tensor]:
+    def update(global_step: int) -> Stats:
         """One TERL step: critic every step; actor, encoder, predictor and targets every 2."""
         actor_step = global_step % args.policy_frequency == 0
         stats = joint_update(rb.sample(args.batch_size), actor_step)

@@ -17,12 +17,14 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
+from typing import TypeVar
 
 import numpy as np
 import torch
 from torch import nn
 
 LOG_2 = math.log(2.0)
+_ArrayOrTensor = TypeVar("_ArrayOrTensor", np.ndarray, torch.Tensor)
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
@@ -88,9 +90,14 @@ def mlp(in_dim: int, hidden_dim: int, out_dim: int, num_layers: int) -> nn.Seque
     return nn.Sequential(*layers)
 
 
-def squash_log_std(raw: torch.Tensor, low: float, high: float) -> torch.Tensor:
-    """Map an unbounded network output smoothly into ``[low, high]`` (tanh, as pytorch_sac)."""
-    return low + 0.5 * (high - low) * (torch.tanh(raw) + 1.0)
+def squash_log_std(raw: _ArrayOrTensor, low: float, high: float) -> _ArrayOrTensor:
+    """Map an unbounded network output smoothly into ``[low, high]`` (tanh, as pytorch_sac).
+
+    Takes a tensor or, for the NumPy inference paths, an array.
+    """
+    tanh = np.tanh if isinstance(raw, np.ndarray) else torch.tanh
+    half_range = 0.5 * (high - low)
+    return (low + half_range) + half_range * tanh(raw)
 
 
 class TrajectoryEntropyModel(nn.Module):
@@ -193,7 +200,9 @@ class TrajectoryEntropyModel(nn.Module):
 def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
     """Diagonal Gaussian log density summed over the last dimension."""
     z = (x - mean) * torch.exp(-log_std)
-    return (-0.5 * z.pow(2) - log_std - _HALF_LOG_2PI).sum(dim=-1)
+    # -(0.5 z^2 + log_std) per dimension; the constant is added once, after the sum.
+    per_dim = torch.addcmul(log_std, z, z, value=0.5)
+    return torch.rsub(per_dim.sum(dim=-1), -x.shape[-1] * _HALF_LOG_2PI)
 
 
 class NumpyEntropyModel:
@@ -222,17 +231,16 @@ class NumpyEntropyModel:
 
     def encode(self, obs: np.ndarray) -> np.ndarray:
         """``z = e(s)`` of one flat float32 observation."""
-        return _forward(self._encoder, obs)
+        return mlp_forward_numpy(self._encoder, obs)
 
     def log_prob(
         self, z: np.ndarray, action: np.ndarray, next_z: np.ndarray, prev_action: np.ndarray
     ) -> float:
         """``log q(a_t | z_t, z_{t+1}, a_{t-1})`` in nats for one step."""
-        out = _forward(self._predictor, np.concatenate((z, next_z, prev_action)))
+        out = mlp_forward_numpy(self._predictor, np.concatenate((z, next_z, prev_action)))
         a = self._config.action_dim
         mean, raw = out[:a], out[a:]
-        low, high = self._config.log_std_min, self._config.log_std_max
-        log_std = low + 0.5 * (high - low) * (np.tanh(raw) + 1.0)
+        log_std = squash_log_std(raw, self._config.log_std_min, self._config.log_std_max)
         scaled = (action - mean) * np.exp(-log_std)
         return float(-0.5 * scaled.dot(scaled) - log_std.sum() - a * _HALF_LOG_2PI)
 
@@ -265,8 +273,7 @@ class NumpyEntropyModel:
         out = _forward_batch(self._predictor, inputs)
         a = self._config.action_dim
         mean, raw = out[:, :a], out[:, a:]
-        low, high = self._config.log_std_min, self._config.log_std_max
-        log_std = low + 0.5 * (high - low) * (np.tanh(raw) + 1.0)
+        log_std = squash_log_std(raw, self._config.log_std_min, self._config.log_std_max)
         scaled = (action - mean) * np.exp(-log_std)
         log_prob = -0.5 * np.einsum("ij,ij->i", scaled, scaled) - log_std.sum(axis=1)
         return log_prob.astype(np.float64) - a * _HALF_LOG_2PI
@@ -280,7 +287,32 @@ def _linear_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
     ]
 
 
-def _forward(layers: Sequence[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
+def mlp_views(net: nn.Module) -> list[tuple[np.ndarray, np.ndarray]] | None:
+    """NumPy views of the ``(weight, bias)`` of each layer of a ReLU MLP as :func:`mlp` builds it.
+
+    The views share memory with the parameters, so optimizer steps show through. ``None`` where
+    that cannot hold or the module is something else: parameters off the CPU or not float32, or
+    another architecture.
+    """
+    if type(net) is not nn.Sequential or len(net) % 2 == 0:
+        return None
+    layers = []
+    for i, module in enumerate(net):
+        expected = nn.Linear if i % 2 == 0 else nn.ReLU
+        if type(module) is not expected:
+            return None
+        if expected is nn.Linear:
+            weight, bias = module.weight, module.bias
+            if bias is None or any(
+                t.device.type != "cpu" or t.dtype != torch.float32 for t in (weight, bias)
+            ):
+                return None
+            layers.append((weight.detach().numpy(), bias.detach().numpy()))
+    return layers
+
+
+def mlp_forward_numpy(layers: Sequence[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
+    """One input vector through ReLU layers given as NumPy ``(weight, bias)`` pairs."""
     last = len(layers) - 1
     for i, (weight, bias) in enumerate(layers):
         x = weight @ x + bias

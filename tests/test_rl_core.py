@@ -109,6 +109,20 @@ def test_replay_buffer_wraps_around_and_round_trips_its_state():
         torch.testing.assert_close(x, y)
     np.testing.assert_array_equal(a.next_obs[:, 0].numpy(), a.obs[:, 0].numpy() + 1)
     np.testing.assert_array_equal(a.terminated.numpy(), (a.reward == 7).float().numpy())
+    np.testing.assert_array_equal(a.prev_action[:, 0].numpy(), a.reward.numpy() - 1)
+    assert [tuple(x.shape) for x in a] == [(16, 2), (16, 1), (16,), (16, 2), (16,), (16, 1)]
+
+
+def test_replay_checkpoint_holds_only_the_stored_transitions():
+    rb = ReplayBuffer(obs_dim=3, action_dim=2, capacity=10_000)
+    for i in range(4):
+        rb.add(np.ones(3), np.ones(2), 1.0, np.ones(3), False, np.ones(2), episode_step=i)
+    state = rb.state_dict()
+    # Each field is its own compact tensor, not a view of the whole 10k-row storage.
+    assert state["obs"].shape == (4, 3) and state["reward"].shape == (4,)
+    assert state["obs"].untyped_storage().nbytes() == 4 * 3 * 4
+    with pytest.raises(ValueError, match="broadcast"):
+        rb.add(np.ones(5, np.float32), np.ones(2), 0.0, np.ones(3), False, np.ones(2), 0)
 
 
 def test_soft_update_moves_targets_by_tau():
@@ -149,6 +163,64 @@ def test_policy_file_round_trip_gives_identical_actions(tmp_path):
     with pytest.raises(ValueError, match="not a terl-wrappers policy file"):
         load_policy(tmp_path / "other.pt")
     assert math.isfinite(float(loaded.act(obs, deterministic=False)[0]))
+
+
+def _terl_like_policy(seed: int) -> Policy:
+    from terl_wrappers.entropy_model import EntropyModelConfig, TrajectoryEntropyModel
+
+    torch.manual_seed(seed)
+    model = TrajectoryEntropyModel(EntropyModelConfig(obs_dim=6, action_dim=3, hidden_dim=32))
+    with torch.no_grad():  # away from zero-initialized biases, so every term matters
+        for p in model.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    return Policy(SquashedGaussianActor(30, 3, hidden_dim=32), encoder=model.encoder)
+
+
+@pytest.mark.parametrize("with_encoder", [True, False])
+def test_policy_acts_in_numpy_as_its_torch_forward_does(with_encoder):
+    policy = _terl_like_policy(seed=5)
+    if not with_encoder:
+        policy = Policy(SquashedGaussianActor(6, 3, hidden_dim=32))
+    obs = np.random.default_rng(1).normal(size=6).astype(np.float32)
+    assert policy._numpy_layers() is not None
+    for deterministic in (True, False):
+        torch.manual_seed(7)
+        fast = policy.act(obs, deterministic)
+        torch.manual_seed(7)  # the same noise: both draw it from torch's generator
+        reference = policy._act_torch(obs, deterministic)
+        assert fast.dtype == np.float32 and fast.shape == (3,)
+        np.testing.assert_allclose(fast, reference, rtol=1e-5, atol=1e-6)
+    torch.manual_seed(8)
+    assert not np.allclose(policy.act(obs, False), policy.act(obs, False))
+
+
+def test_numpy_acting_follows_optimizer_steps_and_moves():
+    policy = _terl_like_policy(seed=6)
+    obs = np.ones(6, np.float32)
+    before = policy.act(obs)
+    optimizer = LeanAdam(policy.parameters(), lr=0.05)
+    policy.actor.deterministic(policy.encoder(torch.from_numpy(obs))).sum().backward()
+    optimizer.step()  # in place: the NumPy views see it
+    after = policy.act(obs)
+    assert not np.allclose(before, after)
+    np.testing.assert_allclose(after, policy._act_torch(obs, True), rtol=1e-5, atol=1e-6)
+    layer = policy.actor.net[0]
+    layer.weight.data = 2 * layer.weight.data  # new storage: the views must be rebuilt
+    moved = policy.act(obs)
+    assert not np.allclose(moved, after)
+    np.testing.assert_allclose(moved, policy._act_torch(obs, True), rtol=1e-5, atol=1e-6)
+    policy.double()  # not float32: acting goes through torch
+    assert policy._numpy_layers() is None
+    np.testing.assert_allclose(policy.act(obs), moved, rtol=1e-5, atol=1e-6)
+    assert policy.act(obs).dtype == np.float32
+
+
+def test_a_stochastic_encoder_acts_through_torch():
+    from terl_wrappers.rl import GaussianEncoder
+
+    policy = Policy(SquashedGaussianActor(4, 2, hidden_layers=0), encoder=GaussianEncoder(6, 4))
+    assert policy._numpy_layers() is None
+    assert policy.act(np.zeros(6, np.float32), deterministic=False).shape == (2,)
 
 
 def test_run_checkpoint_round_trip_and_foreign_checkpoints(tmp_path):
@@ -221,6 +293,12 @@ def test_lean_adam_matches_torch_fused_adam_bit_for_bit():
     for reference, lean in zip(nets[0].parameters(), nets[1].parameters(), strict=True):
         assert torch.equal(reference, lean)
     assert not torch.equal(nets[0].biases[-1], torch.zeros_like(nets[0].biases[-1]))
+    # Step counts too, including the parameter that missed five steps.
+    counts = [
+        [float(state["step"]) for state in optimizer.state_dict()["state"].values()]
+        for optimizer in optimizers
+    ]
+    assert counts[0] == counts[1] and sorted(set(counts[0])) == [5.0, 10.0]
 
 
 def test_lean_adam_state_dict_loads_into_torch_adam_and_back():
@@ -233,6 +311,16 @@ def test_lean_adam_state_dict_loads_into_torch_adam_and_back():
     _step_both(nets, optimizers, steps=3, skip_last_bias=False)
     for reference, lean in zip(nets[0].parameters(), nets[1].parameters(), strict=True):
         assert torch.equal(reference, lean)
+
+
+def test_lean_adam_zero_grad_drops_or_zeroes_gradients():
+    weight = torch.nn.Parameter(torch.ones(2))
+    optimizer = LeanAdam([weight])
+    weight.grad = torch.ones(2)
+    optimizer.zero_grad(set_to_none=False)
+    assert torch.equal(weight.grad, torch.zeros(2))
+    optimizer.zero_grad()
+    assert weight.grad is None
 
 
 def test_lean_adam_refuses_a_closure():

@@ -72,6 +72,9 @@ def test_script_trains_with_real_updates_and_writes_its_outputs(tmp_path, name):
     assert logged["charts/SPS"][-1] > 0
     assert len(logged["eval/return"]) == 1
     assert len(logged["charts/episodic_return"]) == 4
+    if name == "sac_terl":  # statistics are computed when logged, from the same step's tensors
+        bits, log_q = np.array(logged["terl/bits_per_step"]), np.array(logged["terl/log_q"])
+        np.testing.assert_allclose(bits, -log_q / np.log(2), rtol=1e-5)
 
     policy, meta = load_policy(run_dir / "model.pt")
     assert meta["algorithm"] == name

@@ -13,7 +13,7 @@ from terl_wrappers.rl.common import (
     save_policy,
     write_summary,
 )
-from terl_wrappers.rl.loop import EVAL_SEED, finish, make_envs, train
+from terl_wrappers.rl.loop import EVAL_SEED, Stats, finish, make_envs, train
 from terl_wrappers.rl.networks import (
     GaussianEncoder,
     SquashedGaussianActor,
@@ -40,6 +40,7 @@ __all__ = [
     "RunLogger",
     "SACArgs",
     "SquashedGaussianActor",
+    "Stats",
     "TwinQ",
     "dual_step",
     "episode_seed",

@@ -34,7 +34,11 @@ from terl_wrappers.rl.run import RunFolder, RunLogger
 EVAL_SEED = 10**6
 """Reset seed of the first evaluation episode (the same episodes at every evaluation)."""
 
-Update = Callable[[int], dict[str, torch.Tensor]]
+Statistic = float | torch.Tensor | Callable[[], float | torch.Tensor]
+"""A logged value: a number, a tensor, or a callable that gives one when it is logged."""
+Stats = dict[str, Statistic]
+"""What a script's ``update`` returns: TensorBoard tag to :data:`Statistic`."""
+Update = Callable[[int], Stats]
 EvalScalars = Callable[[EvalResult], dict[str, float]]
 
 
@@ -87,8 +91,9 @@ def train(
         replay: Where transitions go (the script's ``update`` samples from it).
         stateful: Every module, optimizer and tensor a checkpoint must hold.
         np_rng: The generator of the random warm-up actions (checkpointed).
-        update: One gradient step at ``global_step``; returns scalars for TensorBoard
-            (tensors, read only every ``args.log_every`` steps so the loop never waits on them).
+        update: One gradient step at ``global_step``; returns scalars for TensorBoard. Tensors
+            are read, and callables called, only every ``args.log_every`` steps, so the loop
+            neither waits on a device nor computes statistics it does not log.
         evaluation_scalars: More scalars from an evaluation (e.g. TERL's bits per step),
             logged under the same step.
 
@@ -107,7 +112,7 @@ def train(
     prev_action = np.zeros(action_dim, np.float32)
     episode_return, episode_length = 0.0, 0
     next_checkpoint = _next_multiple(start_step, args.checkpoint_every)
-    stats: dict[str, torch.Tensor] = {}
+    stats: Stats = {}
     result, extra = None, {}
     for global_step in range(start_step, args.total_timesteps):
         step = global_step + 1  # env steps taken, the x-axis of every log

@@ -155,11 +155,16 @@ def gaussian_kl(
 def squashed_log_prob(
     noise: torch.Tensor, log_std: torch.Tensor, pre_tanh: torch.Tensor
 ) -> torch.Tensor:
-    """``log N(u; mu, sigma) - sum log(1 - tanh(u)^2)`` written with the standardized noise."""
-    gaussian = -0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
-    # log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u)), stable for large |u|.
-    correction = 2.0 * (math.log(2.0) - pre_tanh - nn.functional.softplus(-2.0 * pre_tanh))
-    return (gaussian - correction).sum(dim=-1)
+    """``log N(u; mu, sigma) - sum log(1 - tanh(u)^2)`` written with the standardized noise.
+
+    With ``log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))``, stable for large ``|u|``, each
+    dimension contributes ``-(0.5 noise^2 + log_std - 2 (u + softplus(-2u)))`` plus constants,
+    which are added once after the sum (fewer operations on the hot path).
+    """
+    stable = pre_tanh + nn.functional.softplus(-2.0 * pre_tanh)
+    per_dim = torch.addcmul(torch.sub(log_std, stable, alpha=2.0), noise, noise, value=0.5)
+    constant = noise.shape[-1] * (0.5 * math.log(2 * math.pi) + 2.0 * math.log(2.0))
+    return torch.rsub(per_dim.sum(dim=-1), -constant)
 
 
 class TwinQ(nn.Module):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterable
+from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -17,11 +18,13 @@ class LeanAdam(torch.optim.Adam):
     SAC takes one to four optimizer steps per environment step on networks of a few hundred
     thousand weights, where the bookkeeping around the kernel in ``Adam.step`` (capture checks,
     dtype grouping, fallbacks) is a large share: on the project's CPU, 238 against 166 us per
-    critic step, of which the kernel takes 100 or more. This step calls the same
-    kernel with the same arguments: the update and the state dict are identical to
-    ``Adam(fused=True)``'s, so the two load each other's checkpoints. Supported: ``lr``, ``betas``,
-    ``eps``, ``weight_decay``. Where a parameter is on a device without the fused kernel (MPS,
-    say), it is plain ``torch.optim.Adam`` instead.
+    critic step, of which the kernel takes 100 or more. This step calls the same kernel with the
+    same arguments, from argument lists built once per group, and counts the step of a whole
+    group with one ``add_``; ``zero_grad`` drops the gradients without the profiler wrapper. The
+    update and the state dict are identical to ``Adam(fused=True)``'s, so the two load each
+    other's checkpoints. Supported: ``lr``, ``betas``, ``eps``, ``weight_decay``. Where the
+    parameters are not all on one device, or on one without the fused kernel (MPS, say), it is
+    plain ``torch.optim.Adam`` instead.
 
     Args:
         params: Parameters or parameter groups, as for ``torch.optim.Adam``.
@@ -31,7 +34,7 @@ class LeanAdam(torch.optim.Adam):
         weight_decay: L2 penalty (Adam's, not AdamW's).
 
     Attributes:
-        fused_step: Whether steps call the fused kernel (every parameter on a CPU or CUDA
+        fused_step: Whether steps call the fused kernel (every parameter on one CPU or CUDA
             device) rather than ``torch.optim.Adam``'s own step.
 
     Example:
@@ -55,10 +58,30 @@ class LeanAdam(torch.optim.Adam):
         # Groups' "params" may be generators: materialize them before looking at devices.
         groups = [{**g, "params": list(g["params"])} if isinstance(g, dict) else g for g in params]
         tensors = [p for g in groups for p in (g["params"] if isinstance(g, dict) else [g])]
-        self.fused_step = all(p.device.type in FUSED_DEVICES for p in tensors)
+        devices = {p.device for p in tensors}
+        self.fused_step = len(devices) == 1 and devices.pop().type in FUSED_DEVICES
         super().__init__(
             groups, lr=lr, betas=betas, eps=eps, weight_decay=weight_decay, fused=self.fused_step
         )
+
+    def add_param_group(self, param_group: dict[str, Any]) -> None:
+        """Add a group, as ``torch.optim.Adam`` does (the kernel's lists are rebuilt)."""
+        self._plans: list[_GroupPlan | None] = []  # rebuilt at the next step
+        super().add_param_group(param_group)
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        """Load a state, as ``torch.optim.Adam`` does (the kernel's lists are rebuilt)."""
+        super().load_state_dict(state_dict)
+        self._plans = []
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        """Drop (or, with ``set_to_none=False``, zero) every parameter's gradient."""
+        if not set_to_none:
+            super().zero_grad(set_to_none=False)
+            return
+        for group in self.param_groups:
+            for p in group["params"]:
+                p.grad = None
 
     @torch.no_grad()
     def step(self, closure: None = None) -> None:  # type: ignore[override]
@@ -68,24 +91,32 @@ class LeanAdam(torch.optim.Adam):
         if not self.fused_step:
             super().step()
             return
-        for group in self.param_groups:
-            params, grads, exp_avgs, exp_avg_sqs, steps = [], [], [], [], []
-            for p in group["params"]:
-                if p.grad is None:
+        if len(self._plans) != len(self.param_groups):
+            self._plans = [None] * len(self.param_groups)
+        for index, group in enumerate(self.param_groups):
+            grads = [p.grad for p in group["params"]]
+            if all(g is not None for g in grads):
+                plan = self._plans[index]
+                if plan is None:
+                    plan = self._plans[index] = self._plan(group["params"])
+                params, exp_avgs, exp_avg_sqs, steps = (
+                    plan.params,
+                    plan.exp_avgs,
+                    plan.exp_avg_sqs,
+                    plan.steps,
+                )
+                plan.counter.add_(1.0)  # every parameter's step count, in one op
+            else:  # some parameters have no gradient: step the others, as Adam does
+                self._plans[index] = None
+                params = [p for p, g in zip(group["params"], grads, strict=True) if g is not None]
+                if not params:
                     continue
-                state = self.state[p]
-                if not state:  # what Adam(fused=True) creates at a parameter's first step
-                    state["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
-                    state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-                    state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
-                params.append(p)
-                grads.append(p.grad)
-                exp_avgs.append(state["exp_avg"])
-                exp_avg_sqs.append(state["exp_avg_sq"])
-                steps.append(state["step"])
-            if not params:
-                continue
-            torch._foreach_add_(steps, 1.0)
+                grads = [p.grad for p in params]
+                states = [self._state_of(p) for p in params]
+                exp_avgs = [state["exp_avg"] for state in states]
+                exp_avg_sqs = [state["exp_avg_sq"] for state in states]
+                steps = [state["step"] for state in states]
+                torch._foreach_add_(steps, 1.0)
             beta1, beta2 = group["betas"]
             torch._fused_adam_(
                 params,
@@ -102,6 +133,44 @@ class LeanAdam(torch.optim.Adam):
                 eps=group["eps"],
                 maximize=False,
             )
+
+    def _state_of(self, p: torch.Tensor) -> dict[str, torch.Tensor]:
+        state = self.state[p]
+        if not state:  # what Adam(fused=True) creates at a parameter's first step
+            state["step"] = torch.zeros((), dtype=torch.float32, device=p.device)
+            state["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+            state["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+        return state
+
+    def _plan(self, params: list[torch.Tensor]) -> _GroupPlan:
+        """The kernel's argument lists for a group whose parameters all have gradients.
+
+        The step counts move into one tensor: each parameter's ``state["step"]`` becomes a view
+        of one of its elements, so the state dict keeps its content (and still loads into
+        torch's Adam), and one ``add_`` counts a step for all.
+        """
+        states = [self._state_of(p) for p in params]
+        counter = torch.stack([state["step"] for state in states])
+        for i, state in enumerate(states):
+            state["step"] = counter[i]
+        return _GroupPlan(
+            params=list(params),
+            exp_avgs=[state["exp_avg"] for state in states],
+            exp_avg_sqs=[state["exp_avg_sq"] for state in states],
+            steps=[state["step"] for state in states],
+            counter=counter,
+        )
+
+
+@dataclass(frozen=True)
+class _GroupPlan:
+    """What :meth:`LeanAdam.step` hands the fused kernel for one group, built once."""
+
+    params: list[torch.Tensor]
+    exp_avgs: list[torch.Tensor]
+    exp_avg_sqs: list[torch.Tensor]
+    steps: list[torch.Tensor]
+    counter: torch.Tensor
 
 
 def dual_step(optimizer: torch.optim.Optimizer, parameter: torch.Tensor, gap: torch.Tensor) -> None:

@@ -75,10 +75,17 @@ class ReplayBuffer:
             "prev_action": (action_dim,),
             "episode_step": (),
         }
-        self._data = {
-            name: torch.zeros((capacity, *shape), dtype=torch.float32, device=self.device)
-            for name, shape in shapes.items()
-        }
+        # One row per transition, the fields side by side: storing a transition is one copy and
+        # sampling a batch one gather; each field is a view of its columns.
+        columns: dict[str, slice | int] = {}
+        width = 0
+        for name, shape in shapes.items():
+            columns[name] = slice(width, width + shape[0]) if shape else width
+            width += shape[0] if shape else 1
+        self._columns = columns
+        self._rows = torch.zeros((capacity, width), dtype=torch.float32, device=self.device)
+        self._staging = np.zeros(width, dtype=np.float32)
+        self._data = {name: self._rows[:, column] for name, column in columns.items()}
         self._generator = torch.Generator(device=self.device)
         self._generator.manual_seed(seed)
         self.size = 0
@@ -97,21 +104,22 @@ class ReplayBuffer:
         prev_action: np.ndarray,
         episode_step: int,
     ) -> None:
-        """Store one transition (NumPy inputs; one host-to-device copy per field).
+        """Store one transition (NumPy inputs; one host-to-device copy).
 
         ``episode_step`` is ``t`` of ``(s_t, a_t, ...)``: 0 at the first step of an episode.
         """
         if episode_step < 0:
             raise ValueError(f"episode_step must be >= 0, got {episode_step}")
+        row, columns = self._staging, self._columns
+        row[columns["obs"]] = obs
+        row[columns["action"]] = action
+        row[columns["reward"]] = reward
+        row[columns["next_obs"]] = next_obs
+        row[columns["terminated"]] = terminated
+        row[columns["prev_action"]] = prev_action
+        row[columns["episode_step"]] = episode_step
         i = self.cursor
-        d = self._data
-        d["obs"][i] = torch.from_numpy(obs)
-        d["action"][i] = torch.from_numpy(action)
-        d["reward"][i] = float(reward)
-        d["next_obs"][i] = torch.from_numpy(next_obs)
-        d["terminated"][i] = float(terminated)
-        d["prev_action"][i] = torch.from_numpy(prev_action)
-        d["episode_step"][i] = float(episode_step)
+        self._rows[i] = torch.from_numpy(row)
         self.cursor = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
@@ -129,7 +137,8 @@ class ReplayBuffer:
 
     def gather(self, idx: torch.Tensor) -> Batch:
         """The transitions in slots ``idx``."""
-        return Batch(*(self._data[name].index_select(0, idx) for name in self._FIELDS))
+        rows = self._rows.index_select(0, idx)
+        return Batch(*(rows[:, self._columns[name]] for name in self._FIELDS))
 
     def action_windows(self, idx: torch.Tensor, length: int) -> tuple[np.ndarray, np.ndarray]:
         """The actions ``a_{t-length}, ..., a_t`` that end at each transition ``t`` in ``idx``.
@@ -166,7 +175,7 @@ class ReplayBuffer:
             "size": self.size,
             "cursor": self.cursor,
             "generator": self._generator.get_state(),
-            **{name: t[: self.size].cpu() for name, t in self._data.items()},
+            **{name: t[: self.size].clone().cpu() for name, t in self._data.items()},
         }
 
     def load_state_dict(self, state: dict[str, object]) -> None:

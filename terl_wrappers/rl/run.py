@@ -109,9 +109,10 @@ class RunLogger:
         self.last_eval = float("nan")
 
     def scalars(self, step: int, values: dict[str, Any]) -> None:
-        """Write scalars (tensors are read once here, not in the hot loop)."""
-        for name, value in values.items():
-            self.writer.add_scalar(name, float(value), step)
+        """Write scalars: numbers, tensors, or callables that give one (called only here)."""
+        with torch.no_grad():
+            for name, value in values.items():
+                self.writer.add_scalar(name, float(value() if callable(value) else value), step)
 
     def episode(self, step: int, raw_return: float, length: int) -> None:
         """Log a finished training episode's raw return and length."""
