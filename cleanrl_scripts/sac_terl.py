@@ -163,7 +163,7 @@ def main(args: Args) -> dict[str, float]:
             if actor_step and args.actor_objective == "resampled":
                 # a~_{t+1} and the objective's fresh a~_t ~ pi(.|z_t) in one pass over [z; z'].
                 actions, log_pis = actor.sample(latent)
-                next_action = actions[len(z) :]
+                next_action = actions.chunk(2)[1]
                 log_pi, next_log_pi = log_pis.chunk(2)
             else:
                 next_action, next_log_pi = actor.sample(next_z)

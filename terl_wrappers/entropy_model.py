@@ -296,7 +296,6 @@ def mlp_views(net: nn.Module) -> list[tuple[np.ndarray, np.ndarray]] | None:
     """
     if type(net) is not nn.Sequential or len(net) % 2 == 0:
         return None
-    layers = []
     for i, module in enumerate(net):
         expected = nn.Linear if i % 2 == 0 else nn.ReLU
         if type(module) is not expected:
@@ -307,8 +306,7 @@ def mlp_views(net: nn.Module) -> list[tuple[np.ndarray, np.ndarray]] | None:
                 t.device.type != "cpu" or t.dtype != torch.float32 for t in (weight, bias)
             ):
                 return None
-            layers.append((weight.detach().numpy(), bias.detach().numpy()))
-    return layers
+    return _linear_layers(net)  # on the CPU, these arrays are views
 
 
 def mlp_forward_numpy(layers: Sequence[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:

@@ -66,13 +66,13 @@ class LeanAdam(torch.optim.Adam):
 
     def add_param_group(self, param_group: dict[str, Any]) -> None:
         """Add a group, as ``torch.optim.Adam`` does (the kernel's lists are rebuilt)."""
-        self._plans: list[_GroupPlan | None] = []  # rebuilt at the next step
         super().add_param_group(param_group)
+        self._plans: list[_GroupPlan | None] = [None] * len(self.param_groups)
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         """Load a state, as ``torch.optim.Adam`` does (the kernel's lists are rebuilt)."""
         super().load_state_dict(state_dict)
-        self._plans = []
+        self._plans = [None] * len(self.param_groups)
 
     def zero_grad(self, set_to_none: bool = True) -> None:
         """Drop (or, with ``set_to_none=False``, zero) every parameter's gradient."""
@@ -91,40 +91,24 @@ class LeanAdam(torch.optim.Adam):
         if not self.fused_step:
             super().step()
             return
-        if len(self._plans) != len(self.param_groups):
-            self._plans = [None] * len(self.param_groups)
         for index, group in enumerate(self.param_groups):
-            grads = [p.grad for p in group["params"]]
-            if all(g is not None for g in grads):
-                plan = self._plans[index]
-                if plan is None:
-                    plan = self._plans[index] = self._plan(group["params"])
-                params, exp_avgs, exp_avg_sqs, steps = (
-                    plan.params,
-                    plan.exp_avgs,
-                    plan.exp_avg_sqs,
-                    plan.steps,
-                )
-                plan.counter.add_(1.0)  # every parameter's step count, in one op
-            else:  # some parameters have no gradient: step the others, as Adam does
-                self._plans[index] = None
-                params = [p for p, g in zip(group["params"], grads, strict=True) if g is not None]
-                if not params:
-                    continue
-                grads = [p.grad for p in params]
-                states = [self._state_of(p) for p in params]
-                exp_avgs = [state["exp_avg"] for state in states]
-                exp_avg_sqs = [state["exp_avg_sq"] for state in states]
-                steps = [state["step"] for state in states]
-                torch._foreach_add_(steps, 1.0)
+            with_grad = [p for p in group["params"] if p.grad is not None]
+            if len(with_grad) == len(group["params"]):  # the usual case: the group's cached plan
+                plan = self._plans[index] or self._plan(with_grad)
+                self._plans[index] = plan
+            elif with_grad:  # step only the parameters with a gradient, as Adam does
+                plan, self._plans[index] = self._plan(with_grad), None
+            else:
+                continue
+            plan.counter.add_(1.0)  # every parameter's step count, in one op
             beta1, beta2 = group["betas"]
             torch._fused_adam_(
-                params,
-                grads,
-                exp_avgs,
-                exp_avg_sqs,
+                plan.params,
+                [p.grad for p in plan.params],
+                plan.exp_avgs,
+                plan.exp_avg_sqs,
                 [],
-                steps,
+                plan.steps,
                 amsgrad=False,
                 lr=group["lr"],
                 beta1=beta1,
@@ -143,7 +127,7 @@ class LeanAdam(torch.optim.Adam):
         return state
 
     def _plan(self, params: list[torch.Tensor]) -> _GroupPlan:
-        """The kernel's argument lists for a group whose parameters all have gradients.
+        """The kernel's argument lists for ``params`` (a group, or those of it with gradients).
 
         The step counts move into one tensor: each parameter's ``state["step"]`` becomes a view
         of one of its elements, so the state dict keeps its content (and still loads into
