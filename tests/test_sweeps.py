@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from terl_wrappers.analysis import read_compression, read_results
+from terl_wrappers.analysis.runs import RunInfo
 from terl_wrappers.cli import main
 from terl_wrappers.experiments import (
     LocalBackend,
@@ -30,6 +31,7 @@ from terl_wrappers.experiments import (
     run_sweep,
 )
 from terl_wrappers.experiments.backends import find_scripts_dir
+from terl_wrappers.experiments.runner import run_job_plan
 from terl_wrappers.experiments.state import driver_lock
 
 REPO = Path(__file__).resolve().parents[1]
@@ -121,9 +123,60 @@ def test_grid_expansion_overrides_and_commands(tmp_path):
     assert spec.evaluation.episodes == 30 and spec.compression.algorithm == "bzip2"
 
 
+def test_variants_run_a_script_with_their_own_flags_seed_major(tmp_path):
+    spec = parse_sweep(
+        {
+            "name": "ablation",
+            "methods": ["sac", "sac_terl", "terl_alpha0"],
+            "tasks": ["dm_control/walker-walk-v0"],
+            "seeds": 2,
+            "args": {"alpha": 1e-4},
+            "variants": {"terl_alpha0": {"script": "sac_terl", "args": {"alpha": 0.0}}},
+            "override": [{"methods": ["terl_alpha0"], "seeds": [2], "args": {"tau": 0.5}}],
+        }
+    )
+    runs = spec.runs()
+    # Every method at seed 1 before any at seed 2: a half-done sweep is a comparison already.
+    assert [(r.method, r.seed) for r in runs] == [
+        ("sac", 1),
+        ("sac_terl", 1),
+        ("terl_alpha0", 1),
+        ("sac", 2),
+        ("sac_terl", 2),
+        ("terl_alpha0", 2),
+    ]
+    by_name = {r.name: r for r in runs}
+    variant = by_name["walker-walk__terl_alpha0__seed2"]
+    assert (
+        variant.script_name == "sac_terl"
+        and by_name["walker-walk__sac__seed1"].script_name == "sac"
+    )
+    assert variant.args == {"alpha": 0.0, "tau": 0.5}  # [args], then the variant, then overrides
+    assert by_name["walker-walk__sac_terl__seed1"].args == {"alpha": 1e-4}
+    plan = run_job_plan(spec, variant, REPO / "cleanrl_scripts")
+    assert plan.job.script == "sac_terl.py"
+    assert "--run-name" in plan.job.args and "walker-walk__terl_alpha0__seed2" in plan.job.args
+
+
+def test_a_run_folder_name_gives_the_method_of_a_variant(tmp_path):
+    folder = tmp_path / "walker-walk__terl_alpha0__seed3"
+    folder.mkdir()
+    summary = {"algorithm": "sac_terl", "env_id": "dm_control/walker-walk-v0", "seed": 3}
+    (folder / "summary.json").write_text(json.dumps(summary))
+    info = RunInfo.from_folder(folder)
+    assert (info.method, info.task, info.seed) == ("terl_alpha0", "walker-walk", 3)
+    other = tmp_path / "my-run"
+    other.mkdir()
+    (other / "summary.json").write_text(json.dumps(summary))
+    assert RunInfo.from_folder(other).method == "sac_terl"
+
+
 @pytest.mark.parametrize(
     ("change", "message"),
     [
+        ({"variants": {"nope": {"script": "sac", "args": {}}}}, "not one of the sweep's methods"),
+        ({"variants": {"sac": {"script": "sac.py"}}}, "file name without .py"),
+        ({"variants": {"sac": {"script": "sac", "flags": {}}}}, "unknown key"),
         ({"args": {"seed": 3}}, "--seed is set by the sweep"),
         ({"colour": "red"}, "unknown key"),
         ({"seeds": [1, 1]}, "seed twice"),

@@ -97,7 +97,9 @@ class RunInfo:
     Attributes:
         run: The run's name (its folder's name); unique among the runs analysed together.
         task: Short task name (``"cheetah-run"``).
-        method: The training script's ``algorithm`` (``"sac"``, ``"sac_terl"``, ...).
+        method: The method: the middle part of a ``<task>__<method>__seed<n>`` folder name (a
+            sweep's variant, e.g. ``"sac_terl_alpha0"``), else the training script's
+            ``algorithm`` (``"sac"``, ``"sac_terl"``, ...).
         seed: The training seed, or ``None`` if unknown.
         env_id: The Gymnasium id, or ``""`` if unknown.
         folder: The run folder.
@@ -124,7 +126,7 @@ class RunInfo:
 
     @classmethod
     def from_folder(cls, folder: str | os.PathLike[str], policy: Path | None = None) -> RunInfo:
-        """Read a run's metadata: ``summary.json``, else ``model.pt``, else the folder's name.
+        """Read a run's metadata from ``summary.json``, ``model.pt`` and the folder's name.
 
         Args:
             folder: The run folder.
@@ -146,7 +148,9 @@ class RunInfo:
                 meta.setdefault("env_id", state.get("env_id"))
         match = _RUN_NAME.match(folder.name)
         env_id = meta.get("env_id") or ""
-        method = meta.get("algorithm") or (match["method"] if match else None)
+        # The folder's name names the method (a sweep's variant of a script, say); the script's
+        # algorithm does where the name does not follow the pattern.
+        method = (match["method"] if match else None) or meta.get("algorithm")
         task = task_name(env_id) if env_id else (match["task"] if match else None)
         seed = meta.get("seed")
         if seed is None and match:

@@ -103,11 +103,11 @@ def run_job_plan(spec: SweepSpec, run: RunSpec, scripts_dir: Path) -> JobPlan:
     """The training job of one run (resumes from a checkpoint, cleans a folder without one)."""
     runs_dir = spec.runs_dir.resolve()
     folder = runs_dir / run.name
-    script = f"{run.method}.py"
+    script = f"{run.script_name}.py"
     if not (scripts_dir / script).is_file():
         raise FileNotFoundError(
             f"method {run.method!r}: no script {scripts_dir / script} (methods are the file "
-            f"names in {scripts_dir})"
+            f"names in {scripts_dir}, or [variants] of them)"
         )
 
     def job(resume: bool) -> Job:

@@ -3,7 +3,7 @@
 A sweep file is TOML (read with the standard library's :mod:`tomllib`)::
 
     name = "paper"
-    methods = ["sac_terl", "sac"]            # cleanrl_scripts/<method>.py
+    methods = ["sac_terl", "sac"]            # cleanrl_scripts/<method>.py, or a [variants] name
     tasks = ["dm_control/walker-walk-v0"]    # --env-id of each run
     seeds = 20                               # 1..20, or a list: [1, 2, 3]
     output_dir = "runs/sweeps/paper"         # default: runs/sweeps/<name> (relative to the cwd)
@@ -16,6 +16,10 @@ A sweep file is TOML (read with the standard library's :mod:`tomllib`)::
     [args]                                   # flags of every run, as in `<script> --help`
     total-timesteps = 1_000_000
     eval-every = 20_000
+
+    [variants.sac_terl_alpha0]               # a method that runs a script with its own flags
+    script = "sac_terl"                      # (its runs are <task>__sac_terl_alpha0__seed<n>)
+    args = { alpha = 0.0 }
 
     [[override]]                             # later overrides win; a missing key matches all
     methods = ["sac_terl"]
@@ -72,6 +76,7 @@ _TOP_KEYS = {
     "resources",
     "args",
     "override",
+    "variants",
     "evaluation",
     "compression",
 }
@@ -222,20 +227,40 @@ class CompressionSettings:
 
 
 @dataclass(frozen=True)
+class Variant:
+    """A method that runs another method's script with flags of its own (an ablation, say).
+
+    Attributes:
+        script: The script's name (``cleanrl_scripts/<script>.py``).
+        args: Its flags, applied after ``[args]`` and before the overrides, dashed names.
+    """
+
+    script: str
+    args: dict[str, Any]
+
+
+@dataclass(frozen=True)
 class RunSpec:
     """One run of a sweep: a method's script on a task with a seed, and its flags.
 
     Attributes:
-        method: The script's name (``cleanrl_scripts/<method>.py``).
+        method: The method's name, as the run folder and the analysis show it.
         env_id: The task (``--env-id``).
         seed: The training seed (``--seed``).
-        args: The run's flags (``[args]`` with the matching overrides applied), dashed names.
+        args: The run's flags (``[args]``, the variant's and the matching overrides), dashed.
+        script: The script's name (``cleanrl_scripts/<script>.py``); ``method`` when empty.
     """
 
     method: str
     env_id: str
     seed: int
     args: dict[str, Any]
+    script: str = ""
+
+    @property
+    def script_name(self) -> str:
+        """The script that trains this run (the method's own, or its variant's)."""
+        return self.script or self.method
 
     @property
     def name(self) -> str:
@@ -270,11 +295,12 @@ class SweepSpec:
 
     Attributes:
         name: The sweep's name.
-        methods: Script names (``cleanrl_scripts/<method>.py``).
+        methods: Script names (``cleanrl_scripts/<method>.py``) or names of ``variants``.
         tasks: Gymnasium ids.
         seeds: Training seeds.
         args: Flags of every run.
         overrides: Flags of matching runs, applied in order after ``args``.
+        variants: Methods that run another script with their own flags, by name.
         output_dir: Where runs, logs, state and report go.
         scripts_dir: The scripts' folder, if the file names one (else found at run time).
         cpus: Cores per run.
@@ -291,6 +317,7 @@ class SweepSpec:
     seeds: tuple[int, ...]
     args: dict[str, Any] = field(default_factory=dict)
     overrides: tuple[Override, ...] = ()
+    variants: dict[str, Variant] = field(default_factory=dict)
     output_dir: Path = Path("runs/sweeps")
     scripts_dir: Path | None = None
     cpus: int = 1
@@ -323,16 +350,24 @@ class SweepSpec:
         return self.output_dir / STATE_FILE
 
     def runs(self) -> list[RunSpec]:
-        """Every run of the grid, task-major then method then seed, with its merged flags."""
+        """Every run of the grid, with its merged flags: task-major, then seed, then method.
+
+        Seeds come before methods so that a sweep stopped half-way has every method at its
+        first seeds, a comparison already, rather than all seeds of its first methods.
+        """
         runs = []
         for env_id in self.tasks:
-            for method in self.methods:
-                for seed in self.seeds:
+            for seed in self.seeds:
+                for method in self.methods:
+                    variant = self.variants.get(method)
                     args = dict(self.args)
+                    if variant is not None:
+                        args.update(variant.args)
                     for override in self.overrides:
                         if override.matches(method, env_id, seed):
                             args.update(override.args)
-                    runs.append(RunSpec(method, env_id, seed, args))
+                    script = variant.script if variant is not None else ""
+                    runs.append(RunSpec(method, env_id, seed, args, script))
         return runs
 
 
@@ -353,6 +388,24 @@ def _override(
         if missing:
             raise ValueError(f"{where}: {kind}(s) {missing} are not in the sweep's {kind}s")
     return Override(_flags(table["args"], f"{where}.args"), methods, env_ids, seeds)
+
+
+def _variants(table: Any, methods: Sequence[str]) -> dict[str, Variant]:
+    if not isinstance(table, Mapping):
+        raise ValueError("[variants] must be a table of [variants.<name>] tables")
+    variants = {}
+    for name, entry in table.items():
+        where = f"[variants.{name}]"
+        if name not in methods:
+            raise ValueError(f"{where} is not one of the sweep's methods {list(methods)}")
+        if not isinstance(entry, Mapping):
+            raise ValueError(f"{where} must be a table with script and args")
+        _check_keys(entry, {"script", "args"}, where)
+        script = entry.get("script")
+        if not isinstance(script, str) or not _METHOD.match(script):
+            raise ValueError(f"{where} script must be a script's file name without .py")
+        variants[name] = Variant(script, _flags(entry.get("args", {}), f"{where}.args"))
+    return variants
 
 
 def _evaluation(table: Any) -> EvaluationSettings:
@@ -421,8 +474,8 @@ def parse_sweep(data: Mapping[str, Any], source: Path | None = None) -> SweepSpe
         >>> for run in spec.runs():
         ...     print(run.name, run.args)
         cheetah-run__sac__seed1 {'total-timesteps': 5000}
-        cheetah-run__sac__seed2 {'total-timesteps': 5000}
         cheetah-run__sac_terl__seed1 {'total-timesteps': 5000, 'alpha': 0.0001}
+        cheetah-run__sac__seed2 {'total-timesteps': 5000}
         cheetah-run__sac_terl__seed2 {'total-timesteps': 5000, 'alpha': 0.0001}
 
     Raises:
@@ -470,6 +523,7 @@ def parse_sweep(data: Mapping[str, Any], source: Path | None = None) -> SweepSpe
         seeds=seeds,
         args=_flags(data.get("args", {}), "[args]"),
         overrides=tuple(_override(o, i, methods, tasks) for i, o in enumerate(overrides)),
+        variants=_variants(data.get("variants", {}), methods),
         output_dir=Path(output_dir),
         scripts_dir=None if scripts_dir is None else Path(scripts_dir),
         cpus=cpus,
