@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from terl_wrappers.entropy_model import (
+    LOG_2,
     EntropyModelConfig,
     NumpyEntropyModel,
     TrajectoryEntropyModel,
@@ -18,7 +19,20 @@ from terl_wrappers.entropy_model import (
 from terl_wrappers.io import atomic_torch_save, load_torch_file
 
 CHECKPOINT_FORMAT = "terl-wrappers/entropy-model"
-CHECKPOINT_VERSION = 1
+#: Version 2 added the bonus weight alpha and its dual ascent.
+CHECKPOINT_VERSION = 2
+#: Bounds of alpha under dual ascent (``target_bits``), as in ``sac_terl.py --autotune-alpha``.
+ALPHA_BOUNDS = (1e-8, 1.0)
+
+
+def validate_alpha(alpha: float) -> float:
+    """``alpha`` as a float, or a clear error if it is no finite number >= 0."""
+    if isinstance(alpha, bool) or not isinstance(alpha, int | float | np.floating | np.integer):
+        raise TypeError(f"alpha must be a real number, got {type(alpha).__name__}")
+    alpha = float(alpha)
+    if not math.isfinite(alpha) or alpha < 0:
+        raise ValueError(f"alpha must be finite and >= 0, got {alpha}")
+    return alpha
 
 
 @dataclass(frozen=True)
@@ -32,6 +46,11 @@ class TrainingConfig:
         learning_starts: Transitions to collect before the first update.
         train_every: One round of updates every this many stored transitions.
         gradient_steps: Updates per round.
+        target_bits: If set, alpha becomes a dual variable that holds the model's bits per step
+            (``-log2 q`` of the sampled batches) at this target: after each update, alpha grows
+            while the bits exceed it and shrinks while they are below, within
+            :data:`ALPHA_BOUNDS`. ``None`` keeps alpha where it is set.
+        alpha_lr: Adam learning rate of ``log alpha`` under ``target_bits``.
     """
 
     learning_rate: float = 1e-4
@@ -40,10 +59,16 @@ class TrainingConfig:
     learning_starts: int = 1_000
     train_every: int = 8
     gradient_steps: int = 1
+    target_bits: float | None = None
+    alpha_lr: float = 3e-4
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
-            raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
+        for name in ("learning_rate", "alpha_lr"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be positive, got {value}")
+        if self.target_bits is not None and not math.isfinite(self.target_bits):
+            raise ValueError(f"target_bits must be finite or None, got {self.target_bits}")
         for name in ("batch_size", "buffer_size", "train_every", "gradient_steps"):
             value = getattr(self, name)
             if not isinstance(value, int | np.integer) or value < 1:
@@ -53,11 +78,13 @@ class TrainingConfig:
 
 
 class OnlineEntropyTrainer:
-    """A :class:`TrajectoryEntropyModel`, its Adam optimizer and a ring buffer of transitions.
+    """A :class:`TrajectoryEntropyModel`, its Adam optimizer, a ring buffer of transitions and
+    the bonus weight alpha.
 
     Each transition is ``(s_t, a_t, s_{t+1}, a_{t-1})`` with flat float32 observations and
     normalized actions. The wrappers decide what is a valid transition; this class stores,
-    samples and trains.
+    samples and trains. An update whose loss or gradient is not finite (observations of
+    absurd size, say) is skipped, so the weights stay finite.
 
     Args:
         model_config: Shape of the networks.
@@ -65,6 +92,8 @@ class OnlineEntropyTrainer:
         device: Torch device for the model and its updates.
         seed: Seeds the network initialization and the replay sampling. The global torch RNG is
             left untouched.
+        alpha: Weight of the bonus ``alpha * log q`` (the start value under ``target_bits``,
+            where it must be positive).
 
     Attributes:
         model_config: The networks' shape, as given.
@@ -73,8 +102,8 @@ class OnlineEntropyTrainer:
         model: The encoder and predictor being trained.
         optimizer: Adam over the model's parameters.
         fast: NumPy views of the model's weights for per-step scoring; refreshed after updates.
-        num_added: Transitions added so far (including those overwritten in the ring buffer).
-        num_updates: Gradient updates done so far.
+        num_updates: Gradient updates applied so far.
+        num_skipped_updates: Updates skipped because their loss or gradient was not finite.
         last_loss: Loss (mean negative ``log q``, nats) of the last update; NaN before the first.
     """
 
@@ -84,10 +113,22 @@ class OnlineEntropyTrainer:
         training: TrainingConfig | None = None,
         device: str | torch.device = "cpu",
         seed: int | None = None,
+        alpha: float = 0.0,
     ) -> None:
         self.model_config = model_config
         self.training = training or TrainingConfig()
         self.device = torch.device(device)
+        self._alpha = validate_alpha(alpha)
+        self._log_alpha: torch.Tensor | None = None
+        self._alpha_optimizer: torch.optim.Optimizer | None = None
+        if self.training.target_bits is not None:
+            if self._alpha <= 0:
+                raise ValueError("target_bits needs a positive starting alpha")
+            low, high = ALPHA_BOUNDS
+            start = math.log(min(max(self._alpha, low), high))
+            self._log_alpha = torch.tensor(start, requires_grad=True)
+            self._alpha_optimizer = torch.optim.Adam([self._log_alpha], lr=self.training.alpha_lr)
+            self._alpha = math.exp(start)
         with torch.random.fork_rng(devices=[]):
             if seed is not None:
                 torch.manual_seed(seed)
@@ -109,8 +150,29 @@ class OnlineEntropyTrainer:
         self._cursor = 0
         self._since_round = 0
         self.num_updates = 0
-        self.num_added = 0
+        self.num_skipped_updates = 0
         self.last_loss = math.nan
+
+    @property
+    def alpha(self) -> float:
+        """Weight of the bonus; under ``target_bits`` it follows the dual ascent after updates."""
+        return self._alpha
+
+    @alpha.setter
+    def alpha(self, value: float) -> None:
+        value = validate_alpha(value)
+        if self._log_alpha is not None:
+            low, high = ALPHA_BOUNDS
+            if not low <= value <= high:
+                raise ValueError(f"under target_bits alpha must be in {ALPHA_BOUNDS}, got {value}")
+            with torch.no_grad():
+                self._log_alpha.fill_(math.log(value))
+        self._alpha = value
+
+    @property
+    def target_bits(self) -> float | None:
+        """The bits per step that alpha holds, or ``None`` for a fixed alpha."""
+        return self.training.target_bits
 
     def __len__(self) -> int:
         return self._size
@@ -134,7 +196,6 @@ class OnlineEntropyTrainer:
         self._prev_action[i] = prev_action
         self._cursor = (i + 1) % self.training.buffer_size
         self._size = min(self._size + 1, self.training.buffer_size)
-        self.num_added += 1
         self._since_round += 1
         return self._train_if_due()
 
@@ -165,7 +226,6 @@ class OnlineEntropyTrainer:
         self._prev_action[idx] = prev_action[-keep:]
         self._cursor = int((self._cursor + keep) % capacity)
         self._size = min(self._size + keep, capacity)
-        self.num_added += count
         self._since_round += count
         return self._train_if_due()
 
@@ -182,7 +242,12 @@ class OnlineEntropyTrainer:
         return True
 
     def update(self) -> float:
-        """One gradient step on the NLL of a sampled batch; returns the batch's loss (nats)."""
+        """One gradient step on the NLL of a sampled batch; returns the batch's loss (nats).
+
+        The step is skipped (and counted in :attr:`num_skipped_updates`) when the loss or the
+        gradient is not finite: one Adam step on an infinite gradient would poison the weights
+        for good. Under ``target_bits`` alpha takes one dual step after each applied update.
+        """
         if self._size == 0:
             raise RuntimeError("cannot update the entropy model before any transition is stored")
         idx = self._rng.integers(0, self._size, size=self.training.batch_size)
@@ -193,12 +258,33 @@ class OnlineEntropyTrainer:
         loss = self.model.loss(*batch)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        loss_value = float(loss.detach())
+        grads = [p.grad for p in self.model.parameters() if p.grad is not None]
+        # The squared norm overflows to inf where Adam's second moment would.
+        grad_norm = float(torch.nn.utils.get_total_norm(grads))
+        if not (math.isfinite(loss_value) and math.isfinite(grad_norm)):
+            self.optimizer.zero_grad(set_to_none=True)
+            self.num_skipped_updates += 1
+            return loss_value
         self.optimizer.step()
         if not self.fast.shares_memory:
             self.fast.refresh()
         self.num_updates += 1
-        self.last_loss = float(loss.detach())
+        self.last_loss = loss_value
+        if self._alpha_optimizer is not None:
+            self._dual_step(loss_value / LOG_2)
         return self.last_loss
+
+    def _dual_step(self, bits: float) -> None:
+        """Dual ascent on ``log alpha``: the loss ``-log alpha * (bits - target)``."""
+        assert self._log_alpha is not None and self._alpha_optimizer is not None
+        gap = bits - float(self.training.target_bits)  # type: ignore[arg-type]
+        self._log_alpha.grad = torch.tensor(-gap)
+        self._alpha_optimizer.step()
+        with torch.no_grad():
+            low, high = ALPHA_BOUNDS
+            self._log_alpha.clamp_(math.log(low), math.log(high))
+        self._alpha = math.exp(float(self._log_alpha.detach()))
 
     def state_dict(self) -> dict[str, object]:
         """Model, optimizer and counters as plain values and tensors (no replay buffer)."""
@@ -209,6 +295,11 @@ class OnlineEntropyTrainer:
             "model": self.model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "num_updates": self.num_updates,
+            "alpha": self._alpha,
+            "target_bits": self.training.target_bits,
+            "alpha_optimizer": (
+                None if self._alpha_optimizer is None else self._alpha_optimizer.state_dict()
+            ),
         }
 
     def load_state_dict(self, state: dict[str, object], *, source: str = "checkpoint") -> None:
@@ -232,9 +323,17 @@ class OnlineEntropyTrainer:
                 f"{source} was made for other spaces or another model shape ({diff}); "
                 "build the wrapper on the same environment and model settings to load it"
             )
+        if state.get("target_bits") != self.training.target_bits:
+            raise ValueError(
+                f"{source} was saved with target_bits={state.get('target_bits')!r}, this "
+                f"wrapper has target_bits={self.training.target_bits!r}"
+            )
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.num_updates = int(state["num_updates"])
+        if self._alpha_optimizer is not None:  # a learned alpha is state; a fixed one is a setting
+            self._alpha_optimizer.load_state_dict(state["alpha_optimizer"])
+            self.alpha = float(state["alpha"])
         self.fast.refresh()
 
     def save(self, path: str | os.PathLike[str]) -> Path:

@@ -141,14 +141,14 @@ def test_episode_info_sums_raw_and_shaped_rewards(periodic_env_cls):
 
 def test_save_load_round_trip_gives_identical_log_q(tmp_path, periodic_env_cls, periodic_policy):
     kwargs = dict(alpha=0.1, learning_starts=32, train_every=1, batch_size=32)
-    env = TrajectoryEntropyWrapper(periodic_env_cls(), seed=0, **kwargs)
+    env = TrajectoryEntropyWrapper(periodic_env_cls(episode_length=200), seed=0, **kwargs)
     obs, _ = env.reset(seed=0)
     for _ in range(100):
         obs, *_ = env.step(periodic_policy(obs))
     path = env.save(tmp_path / "sub" / "model.pt")
     assert path.is_file() and not list(path.parent.glob("*.tmp"))
 
-    other = TrajectoryEntropyWrapper(periodic_env_cls(), seed=123, **kwargs)
+    other = TrajectoryEntropyWrapper(periodic_env_cls(episode_length=200), seed=123, **kwargs)
     other.load(path)
     assert other.trainer.num_updates == env.trainer.num_updates
     for s, t in zip(
@@ -266,7 +266,7 @@ def test_frozen_seeded_wrapper_passes_gymnasium_env_checker(env_id):
 
 def test_unfrozen_wrapper_changes_its_weights_but_frozen_does_not(periodic_env_cls):
     env = TrajectoryEntropyWrapper(
-        periodic_env_cls(), seed=0, learning_starts=8, train_every=1, batch_size=8
+        periodic_env_cls(episode_length=100), seed=0, learning_starts=8, train_every=1, batch_size=8
     )
     env.reset(seed=0)
     env.freeze()
@@ -277,3 +277,141 @@ def test_unfrozen_wrapper_changes_its_weights_but_frozen_does_not(periodic_env_c
     for _ in range(30):
         env.step(env.action_space.sample())
     assert env.trainer.num_updates == 30 - 8 + 1
+
+
+# ------------------------------------------------------- copies, bad input, episode ends
+def _run(env, steps, seed=0):
+    """Random actions for ``steps`` steps, resetting at episode ends; the last info."""
+    env.reset(seed=seed)
+    for _ in range(steps):
+        _, _, terminated, truncated, info = env.step(env.action_space.sample())
+        if terminated or truncated:
+            env.reset()
+    return info
+
+
+@pytest.mark.parametrize("copy_kind", ["deepcopy", "pickle"])
+def test_a_copied_wrapper_scores_with_its_own_current_weights(copy_kind, periodic_env_cls):
+    import copy
+    import pickle
+
+    env = TrajectoryEntropyWrapper(
+        periodic_env_cls(), alpha=0.1, seed=0, learning_starts=32, train_every=1, batch_size=32
+    )
+    _run(env, 40)
+    clone = copy.deepcopy(env) if copy_kind == "deepcopy" else pickle.loads(pickle.dumps(env))
+    before = [p.detach().clone() for p in env.model.parameters()]
+    _run(clone, 200, seed=1)
+    assert clone.trainer.num_updates > env.trainer.num_updates
+    # The clone's per-step scores come from its own trained weights, not a snapshot of them.
+    clone.freeze()
+    obs, _ = clone.reset(seed=2)
+    action = clone.action_space.sample()
+    next_obs, _, _, _, info = clone.step(action)
+    expected = torch_log_q(clone, obs, action, next_obs, np.zeros(2, np.float32))
+    assert info["terl_log_q"] == pytest.approx(expected, abs=1e-4)
+    # and the original's weights were not touched by the clone's training
+    assert all(torch.equal(a, b) for a, b in zip(before, env.model.parameters(), strict=True))
+
+
+def test_huge_observations_are_skipped_and_never_poison_the_model(periodic_env_cls):
+    class Huge(gym.ObservationWrapper):
+        """Observations of absurd but finite size for steps 100-139."""
+
+        def __init__(self, env):
+            super().__init__(env)
+            self.calls = 0
+
+        def observation(self, obs):
+            self.calls += 1
+            return obs * np.float32(1e30) if 100 <= self.calls < 140 else obs
+
+    env = TrajectoryEntropyWrapper(
+        Huge(periodic_env_cls(episode_length=1000)),
+        alpha=0.1,
+        seed=0,
+        learning_starts=16,
+        train_every=1,
+        batch_size=16,
+    )
+    env.reset(seed=0)
+    skipped, rewards = [], []
+    for _ in range(300):
+        _, reward, _, _, info = env.step(env.action_space.sample())
+        rewards.append(reward)
+        skipped.append(info["terl_skipped"])
+        assert all(torch.isfinite(p).all() for p in env.model.parameters())
+    assert all(math.isfinite(r) for r in rewards)
+    assert any(reason is not None and "log q" in reason for reason in skipped[98:141])
+    assert all(reason is None for reason in skipped[150:])  # normal again, scored again
+    assert env.trainer.num_updates > 200
+
+
+def test_stepping_after_the_episode_ended_needs_a_reset(periodic_env_cls):
+    env = TrajectoryEntropyWrapper(periodic_env_cls(episode_length=3), alpha=0.1, seed=0)
+    with pytest.raises(gym.error.ResetNeeded, match="before step"):
+        env.step(env.action_space.sample())
+    env.reset(seed=0)
+    for _ in range(3):
+        *_, info = env.step(env.action_space.sample())
+    assert "terl_episode" in info
+    with pytest.raises(gym.error.ResetNeeded, match="episode ended"):
+        env.step(env.action_space.sample())
+    env.reset()
+    *_, info = env.step(env.action_space.sample())
+    assert info["terl_skipped"] is None and "terl_episode" not in info
+
+
+@pytest.mark.parametrize(("env_id", "shape"), [("Pendulum-v1", (2,)), ("Pendulum-v1", ())])
+def test_an_action_of_the_wrong_shape_is_refused_before_the_env_steps(env_id, shape):
+    env = TrajectoryEntropyWrapper(gym.make(env_id), alpha=0.1, seed=0)
+    env.reset(seed=0)
+    state = env.unwrapped.state.copy()
+    with pytest.raises(ValueError, match=r"action of shape .* action space of shape \(1,\)"):
+        env.step(np.zeros(shape, np.float32))
+    np.testing.assert_array_equal(env.unwrapped.state, state)  # the inner env did not step
+
+
+def test_a_one_element_action_is_not_broadcast_onto_a_wider_box(periodic_env_cls):
+    env = TrajectoryEntropyWrapper(periodic_env_cls(action_dim=2), alpha=0.1, seed=0)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(1, np.float32))
+
+
+# ------------------------------------------------------------------- automatic alpha
+def test_target_bits_moves_alpha_towards_the_budget_and_reports_it(periodic_env_cls):
+    def make(target):
+        return TrajectoryEntropyWrapper(
+            periodic_env_cls(episode_length=1000),
+            alpha=1e-2,
+            target_bits=target,
+            alpha_lr=0.05,
+            seed=0,
+            learning_starts=32,
+            train_every=1,
+            batch_size=32,
+        )
+
+    # Random actions on [-1, 1]^2 cost about 2 bits per step at best: a target far below that
+    # is out of reach, so alpha must grow; one far above is met at once, so alpha must shrink.
+    strict, loose = make(-20.0), make(20.0)
+    info_strict, info_loose = _run(strict, 300), _run(loose, 300)
+    assert strict.alpha > 1e-2 > loose.alpha
+    assert info_strict["terl_alpha"] == pytest.approx(strict.alpha, rel=0.05)
+    assert info_loose["terl_alpha"] == pytest.approx(loose.alpha, rel=0.05)
+    with pytest.raises(ValueError, match="positive starting alpha"):
+        TrajectoryEntropyWrapper(periodic_env_cls(), alpha=0.0, target_bits=0.0)
+
+
+def test_a_learned_alpha_is_saved_and_loaded(tmp_path, periodic_env_cls):
+    kwargs = dict(alpha=1e-2, target_bits=-20.0, alpha_lr=0.05, learning_starts=32)
+    env = TrajectoryEntropyWrapper(periodic_env_cls(), seed=0, train_every=1, **kwargs)
+    _run(env, 200)
+    path = env.save(tmp_path / "model.pt")
+    other = TrajectoryEntropyWrapper(periodic_env_cls(), seed=1, **kwargs)
+    other.load(path)
+    assert other.alpha == env.alpha != 1e-2
+    fixed = TrajectoryEntropyWrapper(periodic_env_cls(), alpha=1e-2, seed=1)
+    with pytest.raises(ValueError, match="target_bits"):
+        fixed.load(path)

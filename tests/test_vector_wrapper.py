@@ -5,6 +5,7 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
@@ -273,3 +274,58 @@ def test_argument_checks(periodic_env_cls):
         TrajectoryEntropyVectorWrapper(gym.make_vec("CartPole-v1", num_envs=2))
     with pytest.raises(ValueError, match="shape"):
         wrapper.relabel_bonus(np.zeros((2, 3)), np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(4))
+
+
+def test_vector_copies_score_with_their_own_weights_and_alpha_follows_target_bits(
+    periodic_env_cls,
+):
+    import copy
+
+    envs = TrajectoryEntropyVectorWrapper(
+        vector_of_periodic(periodic_env_cls, AutoresetMode.NEXT_STEP),
+        alpha=1e-2,
+        target_bits=-20.0,  # out of reach for random actions: alpha must grow
+        alpha_lr=0.05,
+        seed=0,
+        learning_starts=16,
+        train_every=1,
+        batch_size=16,
+    )
+    rng = np.random.default_rng(0)
+    envs.reset(seed=0)
+    for _ in range(20):
+        envs.step(rng.uniform(-1, 1, (3, 2)).astype(np.float32))
+    clone = copy.deepcopy(envs)
+    clone.reset(seed=1)
+    for _ in range(80):
+        _, _, _, _, info = clone.step(rng.uniform(-1, 1, (3, 2)).astype(np.float32))
+    assert clone.alpha > 1e-2 and clone.alpha > envs.alpha
+    assert np.allclose(info["terl_alpha"], clone.alpha, rtol=0.05)
+    # The clone's batched NumPy scores equal its own torch model's.
+    z = clone.trainer.model.encode(torch.zeros(1, 3)).detach().numpy()[0]
+    np.testing.assert_allclose(clone.trainer.fast.encode(np.zeros(3, np.float32)), z, atol=1e-5)
+
+
+def test_vector_huge_observations_are_skipped_and_actions_are_shape_checked(periodic_env_cls):
+    envs = TrajectoryEntropyVectorWrapper(
+        SyncVectorEnv([lambda: periodic_env_cls(episode_length=1000)] * 2),
+        alpha=0.1,
+        seed=0,
+        learning_starts=8,
+        train_every=1,
+        batch_size=8,
+    )
+    envs.reset(seed=0)
+    core = envs._core
+    for step in range(60):
+        actions = np.zeros((2, 2), np.float32)
+        if 20 <= step < 30:  # what the inner envs returned last is absurdly large (finite)
+            core._flat_obs[0] *= np.float32(1e30)
+            core._z_ok[0] = False
+        _, rewards, _, _, info = envs.step(actions)
+        assert np.isfinite(rewards).all()
+        assert all(torch.isfinite(p).all() for p in envs.model.parameters())
+        if 20 <= step < 30:
+            assert "log q" in info["terl_skipped"][0] and info["terl_skipped"][1] is None
+    with pytest.raises(ValueError, match="shape"):
+        envs.step(np.zeros((2, 1), np.float32))

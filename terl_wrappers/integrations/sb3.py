@@ -31,6 +31,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepR
 from stable_baselines3.common.vec_env.vec_normalize import VecNormalize
 
 from terl_wrappers.wrappers.trajectory_entropy import (
+    INFO_ALPHA,
     INFO_BITS,
     INFO_BONUS,
     INFO_EPISODE,
@@ -53,13 +54,14 @@ class TerlVecEnvWrapper(SharedModelControls, VecEnvWrapper):
     SB3 vector envs reset a finished sub-environment at once and keep the final observation in
     ``infos[i]["terminal_observation"]``; the last transition of an episode is scored with it. Each
     ``infos[i]`` gets the single-env wrapper's keys (``terl_raw_reward``, ``terl_log_q``,
-    ``terl_bonus``, ``terl_bits``, ``terl_skipped`` as Python values) and, when the episode ends,
-    ``terl_episode`` (``raw_return``, ``shaped_return``, ``bits_per_step``, ``length``).
+    ``terl_bonus``, ``terl_bits``, ``terl_alpha``, ``terl_skipped`` as Python values) and, when
+    the episode ends, ``terl_episode`` (``raw_return``, ``shaped_return``, ``bits_per_step``,
+    ``length``).
     Rewards are float32, as SB3 vector envs return them.
 
     Args:
         venv: The SB3 vector env (e.g. from ``make_vec_env``); Box actions.
-        alpha: Weight of the bonus.
+        alpha: Weight of the bonus (with ``target_bits`` in ``settings``, the starting value).
         **settings: The other keyword arguments of
             :class:`~terl_wrappers.TrajectoryEntropyVectorWrapper` (``learning_starts``,
             ``train_every`` in vector steps, ``batch_size``, ``observation_keys``, ``seed``, ...).
@@ -73,11 +75,9 @@ class TerlVecEnvWrapper(SharedModelControls, VecEnvWrapper):
     def __init__(self, venv: VecEnv, alpha: float = 1e-5, **settings: Any) -> None:
         super().__init__(venv)
         self.trainer, flattener, normalizer = make_trainer(
-            venv.observation_space, venv.action_space, venv.num_envs, **settings
+            venv.observation_space, venv.action_space, venv.num_envs, alpha=alpha, **settings
         )
-        self._core = BatchedTrajectoryEntropy(
-            self.trainer, flattener, normalizer, venv.num_envs, alpha
-        )
+        self._core = BatchedTrajectoryEntropy(self.trainer, flattener, normalizer, venv.num_envs)
         self._actions: np.ndarray | None = None
 
     def reset(self) -> VecEnvObs:
@@ -112,6 +112,7 @@ class TerlVecEnvWrapper(SharedModelControls, VecEnvWrapper):
             info[INFO_LOG_Q] = float(scores.log_q[i])
             info[INFO_BONUS] = float(scores.bonus[i])
             info[INFO_BITS] = float(scores.bits[i])
+            info[INFO_ALPHA] = scores.alpha
             info[INFO_SKIPPED] = scores.skipped[i]
         if stats is not None:
             for i in done_rows:

@@ -26,6 +26,8 @@ INFO_BONUS = "terl_bonus"
 INFO_BITS = "terl_bits"
 #: ``info`` key: why the step was neither scored nor trained on, or ``None``.
 INFO_SKIPPED = "terl_skipped"
+#: ``info`` key: the weight alpha the step's bonus used (it moves under ``target_bits``).
+INFO_ALPHA = "terl_alpha"
 #: ``info`` key, set when an episode ends: raw and shaped return, mean bits per step, length.
 INFO_EPISODE = "terl_episode"
 
@@ -34,15 +36,17 @@ SKIP_OBS_BEFORE = "non-finite observation before the step"
 SKIP_OBS_AFTER = "non-finite observation after the step"
 SKIP_REWARD = "non-finite reward"
 SKIP_ACTION = "non-finite action"
+SKIP_LOG_Q = "non-finite log q (an observation or action far outside what the model has seen)"
 
 
-def _validate_alpha(alpha: float) -> float:
-    if isinstance(alpha, bool) or not isinstance(alpha, int | float | np.floating | np.integer):
-        raise TypeError(f"alpha must be a real number, got {type(alpha).__name__}")
-    alpha = float(alpha)
-    if not math.isfinite(alpha) or alpha < 0:
-        raise ValueError(f"alpha must be finite and >= 0, got {alpha}")
-    return alpha
+def check_action_shape(action: Any, space: gym.spaces.Box) -> None:
+    """Raise ValueError unless ``action`` has the shape of ``space`` (before the env steps).
+
+    NumPy would broadcast a ``(1,)`` action onto a 2-dimensional Box without a word.
+    """
+    shape = np.shape(action)
+    if shape != space.shape:
+        raise ValueError(f"action of shape {shape} for an action space of shape {space.shape}")
 
 
 class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
@@ -61,10 +65,16 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
 
     ``info`` of every step holds :data:`INFO_RAW_REWARD` (``"terl_raw_reward"``),
     :data:`INFO_LOG_Q` (``"terl_log_q"``, nats), :data:`INFO_BONUS` (``"terl_bonus"``),
-    :data:`INFO_BITS` (``"terl_bits"``) and :data:`INFO_SKIPPED` (``"terl_skipped"``: ``None``, or
-    why a step was neither scored nor trained on, e.g. a non-finite observation from the inner
-    env). At the end of an episode :data:`INFO_EPISODE` (``"terl_episode"``) holds
-    ``raw_return``, ``shaped_return``, ``bits_per_step`` and ``length``.
+    :data:`INFO_BITS` (``"terl_bits"``), :data:`INFO_ALPHA` (``"terl_alpha"``) and
+    :data:`INFO_SKIPPED` (``"terl_skipped"``: ``None``, or why a step was neither scored nor
+    trained on, e.g. a non-finite observation from the inner env). At the end of an episode
+    :data:`INFO_EPISODE` (``"terl_episode"``) holds ``raw_return``, ``shaped_return``,
+    ``bits_per_step`` and ``length``; the next step needs a ``reset()``.
+
+    Alpha: the paper grid-searched it per task (1e-4 on walker-walk, 1e-5 elsewhere). With
+    ``target_bits`` the wrapper sets it itself: alpha becomes a dual variable that holds the
+    predictor's bits per step at the target (grows while the agent's actions cost more bits,
+    shrinks while they cost fewer), and ``alpha`` is its starting value.
 
     Determinism: while training, the weights change between steps, so replaying the same actions
     gives other rewards and ``check_env``'s step-determinism test cannot hold. Call
@@ -74,7 +84,12 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
     Args:
         env: The environment to wrap; its action space must be a Box.
         alpha: Weight of the bonus; the paper uses 1e-4 on walker-walk and 1e-5 elsewhere.
-            ``0.0`` returns the raw reward (the model still trains, for diagnostics).
+            ``0.0`` returns the raw reward (the model still trains, for diagnostics). With
+            ``target_bits``, the starting value.
+        target_bits: Bits per step (``-log2 q``) for alpha to hold by dual ascent, or ``None``
+            for a fixed alpha. Bits of continuous actions are differential: a sharp predictor
+            gives negative values (e.g. -5 on a 6-dimensional action).
+        alpha_lr: Adam learning rate of ``log alpha`` under ``target_bits``.
         learning_starts: Transitions collected before the first update.
         train_every: One round of updates every this many transitions. Each update costs a few
             milliseconds on a CPU, so the default amortizes it to well under a millisecond a step.
@@ -93,7 +108,10 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
     Raises:
         TypeError: If the action space is not a Box, the observation space cannot be flattened
             into a vector, or alpha is not a number.
-        ValueError: If alpha is negative or not finite, or a training setting is out of range.
+        ValueError: If alpha is negative or not finite, or a training setting is out of range;
+            from :meth:`step`, if the action's shape is not the action space's.
+        gymnasium.error.ResetNeeded: From :meth:`step`, before the first ``reset()`` or after
+            an episode ended.
 
     Attributes:
         trainer: The :class:`~terl_wrappers.OnlineEntropyTrainer` that holds the model, its
@@ -116,6 +134,8 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
         env: gym.Env[Any, Any],
         alpha: float = 1e-5,
         *,
+        target_bits: float | None = None,
+        alpha_lr: float = 3e-4,
         learning_starts: int = 1_000,
         train_every: int = 8,
         gradient_steps: int = 1,
@@ -132,6 +152,8 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
         gym.utils.RecordConstructorArgs.__init__(
             self,
             alpha=alpha,
+            target_bits=target_bits,
+            alpha_lr=alpha_lr,
             learning_starts=learning_starts,
             train_every=train_every,
             gradient_steps=gradient_steps,
@@ -146,7 +168,6 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
             seed=seed,
         )
         gym.Wrapper.__init__(self, env)
-        self._alpha = _validate_alpha(alpha)
         self._normalize_action = ActionNormalizer(env.action_space)
         self._flatten = ObservationFlattener(env.observation_space, observation_keys)
         self.trainer = OnlineEntropyTrainer(
@@ -165,9 +186,12 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
                 learning_starts=learning_starts,
                 train_every=train_every,
                 gradient_steps=gradient_steps,
+                target_bits=target_bits,
+                alpha_lr=alpha_lr,
             ),
             device=device,
             seed=seed,
+            alpha=alpha,
         )
         self._frozen = False
         self._zero_action = np.zeros(self._normalize_action.dim, dtype=np.float32)
@@ -176,12 +200,15 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
     # ----------------------------------------------------------------------------- properties
     @property
     def alpha(self) -> float:
-        """Weight of the bonus; may be changed between steps (e.g. by an alpha schedule)."""
-        return self._alpha
+        """Weight of the bonus; may be changed between steps (e.g. by an alpha schedule).
+
+        Under ``target_bits`` it moves by itself after every model update.
+        """
+        return self.trainer.alpha
 
     @alpha.setter
     def alpha(self, value: float) -> None:
-        self._alpha = _validate_alpha(value)
+        self.trainer.alpha = value
 
     @property
     def model(self) -> TrajectoryEntropyModel:
@@ -213,21 +240,32 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         """Step the inner env and return ``r + alpha * log q`` as a Python float."""
         if self._flat_obs is None:
-            raise gym.error.ResetNeeded("call reset() before step()")
+            raise gym.error.ResetNeeded(
+                "call reset() before step()"
+                if self._episode_length == 0
+                else "the episode ended (terminated or truncated): call reset() before step()"
+            )
+        check_action_shape(action, self.action_space)
+        normalized = self._normalize_action(action)
         obs, reward, terminated, truncated, info = self.env.step(action)
         raw_reward = float(reward)
         next_flat = self._flatten(obs)
         next_ok = bool(np.isfinite(next_flat).all())
-        normalized = self._normalize_action(action)
+        alpha = self.trainer.alpha
 
         skipped = self._skip_reason(next_ok, raw_reward, normalized)
+        log_q = bits = math.nan
+        bonus = 0.0
         if skipped is None:
             fast = self.trainer.fast
             if self._z is None:
                 self._z = fast.encode(self._flat_obs)
             next_z = fast.encode(next_flat)
             log_q = fast.log_prob(self._z, normalized, next_z, self._prev_action)
-            bonus = self._alpha * log_q
+            if not math.isfinite(log_q):
+                skipped, log_q = SKIP_LOG_Q, math.nan
+        if skipped is None:
+            bonus = alpha * log_q
             bits = -log_q / LOG_2
             if not self._frozen and self.trainer.add(
                 self._flat_obs, normalized, next_flat, self._prev_action
@@ -237,8 +275,6 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
             self._episode_bits += bits
             self._episode_scored += 1
         else:
-            log_q = bits = math.nan
-            bonus = 0.0
             self._z = None
 
         shaped = raw_reward + bonus
@@ -253,6 +289,7 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
         info[INFO_LOG_Q] = log_q
         info[INFO_BONUS] = bonus
         info[INFO_BITS] = bits
+        info[INFO_ALPHA] = alpha
         info[INFO_SKIPPED] = skipped
         terminated, truncated = bool(terminated), bool(truncated)
         if terminated or truncated:
@@ -262,6 +299,8 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
                 "bits_per_step": self._episode_bits / max(self._episode_scored, 1),
                 "length": self._episode_length,
             }
+            # No transition may cross the episode's end: the next step needs a reset().
+            self._flat_obs = None
         return obs, shaped, terminated, truncated, info
 
     # ------------------------------------------------------------------------------ relabel
@@ -300,7 +339,7 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
             self.trainer.model,
             self._flatten,
             self._normalize_action,
-            self._alpha,
+            self.trainer.alpha,
             obs,
             action,
             next_obs,

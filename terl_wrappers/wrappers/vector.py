@@ -26,6 +26,7 @@ from terl_wrappers.online_trainer import OnlineEntropyTrainer, TrainingConfig
 from terl_wrappers.relabel import relabel_bonus
 from terl_wrappers.spaces import ActionNormalizer, ObservationFlattener
 from terl_wrappers.wrappers.trajectory_entropy import (
+    INFO_ALPHA,
     INFO_BITS,
     INFO_BONUS,
     INFO_EPISODE,
@@ -33,10 +34,11 @@ from terl_wrappers.wrappers.trajectory_entropy import (
     INFO_RAW_REWARD,
     INFO_SKIPPED,
     SKIP_ACTION,
+    SKIP_LOG_Q,
     SKIP_OBS_AFTER,
     SKIP_OBS_BEFORE,
     SKIP_REWARD,
-    _validate_alpha,
+    check_action_shape,
 )
 
 #: :data:`~terl_wrappers.wrappers.trajectory_entropy.INFO_SKIPPED` reason of a NEXT_STEP reset
@@ -49,6 +51,9 @@ def make_trainer(
     action_space: gym.Space[Any],
     num_envs: int,
     *,
+    alpha: float = 1e-5,
+    target_bits: float | None = None,
+    alpha_lr: float = 3e-4,
     learning_starts: int = 1_000,
     train_every: int = 8,
     gradient_steps: int = 1,
@@ -93,9 +98,12 @@ def make_trainer(
             learning_starts=learning_starts,
             train_every=int(train_every) * int(num_envs),
             gradient_steps=gradient_steps,
+            target_bits=target_bits,
+            alpha_lr=alpha_lr,
         ),
         device=device,
         seed=seed,
+        alpha=alpha,
     )
     return trainer, flattener, normalizer
 
@@ -109,12 +117,14 @@ class BatchScores:
         bonus: ``alpha * log q``, 0.0 where skipped.
         bits: ``-log2 q``, NaN where skipped.
         skipped: ``None`` or the reason the step was neither scored nor trained on (object array).
+        alpha: The weight the bonus used.
     """
 
     log_q: np.ndarray
     bonus: np.ndarray
     bits: np.ndarray
     skipped: np.ndarray
+    alpha: float
 
 
 class BatchedTrajectoryEntropy:
@@ -126,14 +136,13 @@ class BatchedTrajectoryEntropy:
     one predictor pass, stores the scorable rows' transitions in the shared trainer (at most one
     round of updates per step), and advances the rows that stepped. The caller decides, from its
     autoreset convention, which rows stepped and when a row starts a new episode
-    (:meth:`begin`).
+    (:meth:`begin`). The bonus weight is the trainer's ``alpha``.
 
     Args:
-        trainer: The shared model and its replay.
+        trainer: The shared model, its replay and alpha.
         flattener: Flattens one or a batch of observations.
         normalizer: Maps actions onto ``[-1, 1]``.
         num_envs: Rows.
-        alpha: Weight of the bonus.
     """
 
     def __init__(
@@ -142,13 +151,11 @@ class BatchedTrajectoryEntropy:
         flattener: ObservationFlattener,
         normalizer: ActionNormalizer,
         num_envs: int,
-        alpha: float,
     ) -> None:
         self.trainer = trainer
         self.flatten = flattener
         self.normalize = normalizer
         self.num_envs = num_envs
-        self.alpha = _validate_alpha(alpha)
         self.frozen = False
         n, obs_dim, act_dim = num_envs, flattener.dim, normalizer.dim
         self._flat_obs = np.zeros((n, obs_dim), dtype=np.float32)
@@ -225,6 +232,7 @@ class BatchedTrajectoryEntropy:
             ):
                 skipped[failed] = reason
 
+        alpha = self.trainer.alpha  # the weight of this step's bonus (updates may move it)
         fast = self.trainer.fast
         stale = np.flatnonzero(scorable & ~self._z_ok)
         encoder_input = next_flat if next_ok.all() else np.where(next_ok[:, None], next_flat, 0.0)
@@ -239,10 +247,17 @@ class BatchedTrajectoryEntropy:
         updated = False
         rows = np.flatnonzero(scorable)
         if rows.size:
+            log_q[rows] = fast.log_prob_batch(
+                self._z[rows], action[rows], next_z[rows], self._prev_action[rows]
+            )
+            finite = np.isfinite(log_q)
+            if not finite[rows].all():
+                bad = rows[~finite[rows]]
+                log_q[bad], skipped[bad], scorable[bad] = np.nan, SKIP_LOG_Q, False
+                rows = np.flatnonzero(scorable)
+            bonus[rows] = alpha * log_q[rows]
             row_action, row_prev = action[rows], self._prev_action[rows]
-            log_q[rows] = fast.log_prob_batch(self._z[rows], row_action, next_z[rows], row_prev)
-            bonus[rows] = self.alpha * log_q[rows]
-            if not self.frozen:
+            if not self.frozen and rows.size:
                 updated = self.trainer.add_batch(
                     self._flat_obs[rows], row_action, next_flat[rows], row_prev
                 )
@@ -260,7 +275,7 @@ class BatchedTrajectoryEntropy:
         self._bits_sum[scorable] += bits[scorable]
         self._scored += scorable
         self._length += stepped
-        return BatchScores(log_q=log_q, bonus=bonus, bits=bits, skipped=skipped)
+        return BatchScores(log_q=log_q, bonus=bonus, bits=bits, skipped=skipped, alpha=alpha)
 
     def episode_stats(self) -> dict[str, np.ndarray]:
         """Each row's current episode: raw and shaped return, mean bits per step, length."""
@@ -274,7 +289,7 @@ class BatchedTrajectoryEntropy:
     def relabel_bonus(self, *args: Any, **kwargs: Any) -> np.ndarray:
         """:func:`terl_wrappers.relabel.relabel_bonus` with this model, spaces and alpha."""
         return relabel_bonus(
-            self.trainer.model, self.flatten, self.normalize, self.alpha, *args, **kwargs
+            self.trainer.model, self.flatten, self.normalize, self.trainer.alpha, *args, **kwargs
         )
 
 
@@ -299,12 +314,13 @@ class SharedModelControls:
 
     @property
     def alpha(self) -> float:
-        """Weight of the bonus; may be changed between steps."""
-        return self._core.alpha
+        """Weight of the bonus; may be changed between steps (under ``target_bits`` it moves
+        by itself after every model update)."""
+        return self.trainer.alpha
 
     @alpha.setter
     def alpha(self, value: float) -> None:
-        self._core.alpha = _validate_alpha(value)
+        self.trainer.alpha = value
 
     @property
     def model(self) -> TrajectoryEntropyModel:
@@ -403,7 +419,12 @@ class TrajectoryEntropyVectorWrapper(SharedModelControls, VectorWrapper):
 
     Args:
         env: The vector environment; its single action space must be a Box.
-        alpha: Weight of the bonus (the paper: 1e-4 on walker-walk, 1e-5 elsewhere).
+        alpha: Weight of the bonus (the paper: 1e-4 on walker-walk, 1e-5 elsewhere); with
+            ``target_bits``, the starting value.
+        target_bits: Bits per step for alpha to hold by dual ascent on the shared model's
+            batches, or ``None`` for a fixed alpha (see
+            :class:`~terl_wrappers.TrajectoryEntropyWrapper`).
+        alpha_lr: Adam learning rate of ``log alpha`` under ``target_bits``.
         learning_starts: Pooled transitions collected before the first update.
         train_every: One round of updates every this many vector steps.
         gradient_steps: Updates per round.
@@ -443,6 +464,8 @@ class TrajectoryEntropyVectorWrapper(SharedModelControls, VectorWrapper):
         env: VectorEnv[Any, Any, Any],
         alpha: float = 1e-5,
         *,
+        target_bits: float | None = None,
+        alpha_lr: float = 3e-4,
         learning_starts: int = 1_000,
         train_every: int = 8,
         gradient_steps: int = 1,
@@ -462,6 +485,9 @@ class TrajectoryEntropyVectorWrapper(SharedModelControls, VectorWrapper):
             env.single_observation_space,
             env.single_action_space,
             env.num_envs,
+            alpha=alpha,
+            target_bits=target_bits,
+            alpha_lr=alpha_lr,
             learning_starts=learning_starts,
             train_every=train_every,
             gradient_steps=gradient_steps,
@@ -476,7 +502,7 @@ class TrajectoryEntropyVectorWrapper(SharedModelControls, VectorWrapper):
             seed=seed,
         )
         self.trainer = trainer
-        self._core = BatchedTrajectoryEntropy(trainer, flattener, normalizer, env.num_envs, alpha)
+        self._core = BatchedTrajectoryEntropy(trainer, flattener, normalizer, env.num_envs)
         # NEXT_STEP: rows whose next step is a reset step; DISABLED: rows awaiting reset().
         self._pending_reset = np.zeros(env.num_envs, dtype=bool)
         self._all_rows = np.ones(env.num_envs, dtype=bool)
@@ -508,6 +534,7 @@ class TrajectoryEntropyVectorWrapper(SharedModelControls, VectorWrapper):
                 "autoreset is disabled: reset them with "
                 "reset(options={'reset_mask': mask}) before stepping"
             )
+        check_action_shape(actions, self.action_space)
         obs, rewards, terminations, truncations, infos = self.env.step(actions)
         raw = np.asarray(rewards, dtype=np.float64)
         done = np.logical_or(terminations, truncations)
@@ -527,6 +554,7 @@ class TrajectoryEntropyVectorWrapper(SharedModelControls, VectorWrapper):
             (INFO_LOG_Q, scores.log_q),
             (INFO_BONUS, scores.bonus),
             (INFO_BITS, scores.bits),
+            (INFO_ALPHA, np.full(self.num_envs, scores.alpha)),
             (INFO_SKIPPED, scores.skipped),
         ):
             infos[key] = value
