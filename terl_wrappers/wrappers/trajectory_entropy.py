@@ -211,6 +211,11 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
         self.trainer.alpha = value
 
     @property
+    def target_bits(self) -> float | None:
+        """The bits per step alpha holds by dual ascent, or ``None`` for a fixed alpha."""
+        return self.trainer.target_bits
+
+    @property
     def model(self) -> TrajectoryEntropyModel:
         """The encoder and action predictor being trained."""
         return self.trainer.model

@@ -323,6 +323,11 @@ class SharedModelControls:
         self.trainer.alpha = value
 
     @property
+    def target_bits(self) -> float | None:
+        """The bits per step alpha holds by dual ascent, or ``None`` for a fixed alpha."""
+        return self.trainer.target_bits
+
+    @property
     def model(self) -> TrajectoryEntropyModel:
         """The shared encoder and action predictor."""
         return self.trainer.model
