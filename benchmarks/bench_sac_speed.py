@@ -9,8 +9,7 @@ for these contenders, run as subprocesses with the same ``learning_starts`` and 
     patched in memory for Gymnasium 1.x and DMC's Dict observations by ``CLEANRL_PATCH``: exact
     string replacements, each required to match once; its update code is untouched;
   * ``cleanrl_scripts/sac.py`` and ``cleanrl_scripts/sac_terl.py``, with their own defaults
-    (float32 matmuls, as CleanRL), and again with ``--fast-matmul`` (bf16 products with float32
-    accumulation on CPUs with AMX);
+    (float32 matmuls, as CleanRL);
   * the baselines ``cleanrl_scripts/sac_lzsac.py`` and ``cleanrl_scripts/sac_rpc.py``, whose
     target is a ratio to sac.py (at least 0.6x).
 
@@ -198,9 +197,9 @@ def contenders(cleanrl_script: Path, learning_starts: int, threads: int) -> list
         script = [sys.executable, str(cleanrl_script)]
         return [*script, *common, f"--total-timesteps={total}", "--cuda", "False"]
 
-    def project(name: str, *extra: str) -> Callable[[int], list[str]]:
+    def project(name: str) -> Callable[[int], list[str]]:
         script = [sys.executable, str(ROOT / "cleanrl_scripts" / f"{name}.py")]
-        flags = [*extra, "--eval-every", NEVER, "--eval-episodes", "1"]
+        flags = ["--eval-every", NEVER, "--eval-episodes", "1"]
         flags += ["--checkpoint-every", NEVER]
         flags += ["--log-every", str(LOG_EVERY), "--output-dir", ".", "--run-name", "run"]
         flags += ["--no-progress", "--device", "cpu", "--torch-threads", str(threads)]
@@ -216,8 +215,6 @@ def contenders(cleanrl_script: Path, learning_starts: int, threads: int) -> list
         Contender("sac_terl.py", project("sac_terl"), 1.5),
         Contender("sac_lzsac.py", project("sac_lzsac"), 0.6, against=SAC),
         Contender("sac_rpc.py", project("sac_rpc"), 0.6, against=SAC),
-        Contender("sac.py --fast-matmul", project("sac", "--fast-matmul"), 2.0),
-        Contender("sac_terl.py --fast-matmul", project("sac_terl", "--fast-matmul"), 1.5),
     ]
 
 

@@ -19,21 +19,23 @@ import tyro
 from torch import nn
 
 from terl_wrappers.rl import (
-    Batch,
+    EVAL_SEED,
     LeanAdam,
     Policy,
     ReplayBuffer,
+    RunCheckpoint,
     RunFolder,
+    RunLogger,
     SACArgs,
     SquashedGaussianActor,
-    Stats,
     TwinQ,
     dual_step,
+    episode_seed,
+    evaluate,
     finish,
     make_envs,
     setup_torch,
     soft_update,
-    train,
 )
 
 SCRIPT = "sac"
@@ -66,84 +68,113 @@ def main(args: Args) -> dict[str, float]:
     log_temperature = torch.tensor(math.log(args.init_temperature), device=device)
     log_temperature.requires_grad_(args.autotune_temperature)
     target_entropy = -float(action_dim)
+    # LeanAdam is torch.optim.Adam(fused=True), bit for bit, with less bookkeeping around the
+    # kernel: SAC's many small optimizer steps spend much of their time there (rl/optim.py).
     actor_optimizer = LeanAdam(actor.parameters(), lr=args.policy_lr)
     critic_optimizer = LeanAdam(critic.parameters(), lr=args.q_lr)
     temperature_optimizer = LeanAdam([log_temperature], lr=args.temperature_lr)
     rb = ReplayBuffer(obs_dim, action_dim, args.buffer_size, device, seed=args.seed)
 
-    # ---- what a checkpoint holds (the replay buffer and the RNGs are added by the loop).
-    stateful = {
-        "actor": actor,
-        "critic": critic,
-        "critic_target": critic_target,
-        "log_temperature": log_temperature,
-        "actor_optimizer": actor_optimizer,
-        "critic_optimizer": critic_optimizer,
-        "temperature_optimizer": temperature_optimizer,
-    }
-
-    def update_critic(data: Batch) -> Stats:
-        temperature = log_temperature.detach().exp()
-        with torch.no_grad():
-            next_action, next_log_pi = actor.sample(data.next_obs)
-            next_q = critic_target(data.next_obs, next_action).min(0).values
-            target_q = data.reward + args.gamma * (1.0 - data.terminated) * (
-                next_q - temperature * next_log_pi
-            )
-        q = critic(data.obs, data.action)
-        # Each member's mean squared TD error, summed over the members.
-        critic_loss = critic.num_critics * nn.functional.mse_loss(q, target_q.expand_as(q))
-        critic_optimizer.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        critic_optimizer.step()
-        # Statistics as callables: the loop computes them only on logging steps.
-        return {"losses/critic_loss": lambda: critic_loss, "losses/q_mean": lambda: q.mean()}
-
-    def update_actor(obs: torch.Tensor) -> Stats:
-        temperature = log_temperature.detach().exp()
-        action, log_pi = actor.sample(obs)
-        critic.requires_grad_(False)  # gradients flow through Q to the action only
-        q = critic(obs, action).min(0).values
-        critic.requires_grad_(True)
-        actor_loss = (temperature * log_pi - q).mean()
-        actor_optimizer.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        actor_optimizer.step()
-        stats = {
-            "losses/actor_loss": lambda: actor_loss,
-            "losses/entropy": lambda: -log_pi.mean(),
-        }
-        if args.autotune_temperature:
-            entropy_gap = (log_pi.detach() + target_entropy).mean()
-            temperature_loss = -log_temperature.detach() * entropy_gap
-            dual_step(temperature_optimizer, log_temperature, entropy_gap)
-            stats["losses/temperature_loss"] = lambda: temperature_loss
-        stats["losses/temperature"] = lambda: log_temperature.exp()
-        return stats
-
-    def update(global_step: int) -> Stats:
-        """One SAC step: the critic every step, actor and targets every 2 (the paper's table)."""
-        data = rb.sample(args.batch_size)
-        stats = update_critic(data)
-        if global_step % args.policy_frequency == 0:
-            stats.update(update_actor(data.obs))
-        if global_step % args.target_network_frequency == 0:
-            soft_update(critic_target, critic, args.tau)
-        return stats
-
-    # ---- the loop (act, store, update once per step after learning_starts, evaluate, checkpoint).
-    result, _ = train(
+    # ---- what a checkpoint holds: every module, optimizer and tensor, the replay and the RNGs.
+    checkpoint = RunCheckpoint(
+        folder.checkpoint,
         args,
-        folder=folder,
-        env=env,
-        eval_env=eval_env,
-        scaler=scaler,
-        policy=policy,
+        stateful={
+            "actor": actor,
+            "critic": critic,
+            "critic_target": critic_target,
+            "log_temperature": log_temperature,
+            "actor_optimizer": actor_optimizer,
+            "critic_optimizer": critic_optimizer,
+            "temperature_optimizer": temperature_optimizer,
+        },
         replay=rb,
-        stateful=stateful,
         np_rng=np_rng,
-        update=update,
     )
+
+    # ---- the loop: random actions until learning_starts, then the policy and one update per step.
+    start_step, episode = checkpoint.load() if args.resume else (0, 0)
+    log = RunLogger(folder, args, start_step, resumed=args.resume)
+    obs, _ = env.reset(seed=episode_seed(args.seed, episode))  # every episode has its own seed
+    prev_action = np.zeros(action_dim, np.float32)
+    episode_return, episode_length = 0.0, 0
+    next_checkpoint = (start_step // args.checkpoint_every + 1) * args.checkpoint_every
+    actor_loss = None  # the actor's statistics are logged from its first update on
+    for global_step in range(start_step, args.total_timesteps):
+        step = global_step + 1  # env steps taken, the x-axis of every log
+        if global_step < args.learning_starts:
+            action = np_rng.uniform(-1.0, 1.0, action_dim).astype(np.float32)
+        else:
+            action = policy.act(obs, deterministic=False)
+        next_obs, reward, terminated, truncated, _ = env.step(scaler.to_env(action))
+        rb.add(obs, action, reward, next_obs, terminated, prev_action, episode_length)
+        obs, prev_action = next_obs, action
+        episode_return += float(reward)
+        episode_length += 1
+
+        if global_step >= args.learning_starts:
+            data = rb.sample(args.batch_size)
+            # ---- critic: twin Q regressed on the soft TD target of the target critics.
+            temperature = log_temperature.detach().exp()
+            with torch.no_grad():
+                next_action, next_log_pi = actor.sample(data.next_obs)
+                next_q = critic_target(data.next_obs, next_action).min(0).values
+                target_q = data.reward + args.gamma * (1.0 - data.terminated) * (
+                    next_q - temperature * next_log_pi
+                )
+            q = critic(data.obs, data.action)
+            # Each member's mean squared TD error, summed over the members.
+            critic_loss = critic.num_critics * nn.functional.mse_loss(q, target_q.expand_as(q))
+            critic_optimizer.zero_grad(set_to_none=True)
+            critic_loss.backward()
+            critic_optimizer.step()
+
+            # ---- actor and temperature, every policy_frequency steps (the paper: 2).
+            if global_step % args.policy_frequency == 0:
+                pi_action, log_pi = actor.sample(data.obs)
+                critic.requires_grad_(False)  # gradients flow through Q to the action only
+                q_pi = critic(data.obs, pi_action).min(0).values
+                critic.requires_grad_(True)
+                actor_loss = (temperature * log_pi - q_pi).mean()
+                actor_optimizer.zero_grad(set_to_none=True)
+                actor_loss.backward()
+                actor_optimizer.step()
+                if args.autotune_temperature:
+                    entropy_gap = (log_pi.detach() + target_entropy).mean()
+                    temperature_loss = -log_temperature.detach() * entropy_gap
+                    dual_step(temperature_optimizer, log_temperature, entropy_gap)
+            if global_step % args.target_network_frequency == 0:
+                soft_update(critic_target, critic, args.tau)
+
+            if step % args.log_every == 0:  # statistics are computed on logging steps only
+                stats = {"losses/critic_loss": critic_loss, "losses/q_mean": q.mean()}
+                if actor_loss is not None:
+                    stats["losses/actor_loss"] = actor_loss
+                    stats["losses/entropy"] = -log_pi.mean()
+                    if args.autotune_temperature:
+                        stats["losses/temperature_loss"] = temperature_loss
+                    stats["losses/temperature"] = log_temperature.exp()
+                log.scalars(step, stats)
+        if step % args.log_every == 0:
+            log.sps(step)
+        if step % args.eval_every == 0 or step == args.total_timesteps:
+            result = evaluate(policy, eval_env, scaler, args.eval_episodes, seed=EVAL_SEED)
+            log.evaluation(step, result.returns)
+        log.progress.update(1)
+
+        if terminated or truncated:
+            log.episode(step, episode_return, episode_length)
+            episode += 1
+            obs, _ = env.reset(seed=episode_seed(args.seed, episode))
+            prev_action = np.zeros(action_dim, np.float32)
+            episode_return, episode_length = 0.0, 0
+            # At the first episode end after every checkpoint_every steps: a resumed run
+            # replays exactly what this one would have done.
+            if next_checkpoint <= step < args.total_timesteps:
+                checkpoint.save(step, episode)
+                next_checkpoint = (step // args.checkpoint_every + 1) * args.checkpoint_every
+    log.close()
+
     # ---- outputs: the policy, the final evaluation's trajectories and a summary.
     return finish(args, SCRIPT, folder=folder, policy=policy, result=result)
 

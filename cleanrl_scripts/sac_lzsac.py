@@ -29,22 +29,24 @@ import tyro
 from torch import nn
 
 from terl_wrappers.rl import (
-    Batch,
+    EVAL_SEED,
     CompressionCost,
     LeanAdam,
     Policy,
     ReplayBuffer,
+    RunCheckpoint,
     RunFolder,
+    RunLogger,
     SACArgs,
     SquashedGaussianActor,
-    Stats,
     TwinQ,
     dual_step,
+    episode_seed,
+    evaluate,
     finish,
     make_envs,
     setup_torch,
     soft_update,
-    train,
 )
 
 SCRIPT = "sac_lzsac"
@@ -92,100 +94,131 @@ def main(args: Args) -> dict[str, float]:
     log_temperature = torch.tensor(math.log(args.init_temperature), device=device)
     log_temperature.requires_grad_(args.autotune_temperature)
     target_entropy = -float(action_dim)
+    # LeanAdam is torch.optim.Adam(fused=True), bit for bit, with less bookkeeping around the
+    # kernel: SAC's many small optimizer steps spend much of their time there (rl/optim.py).
     actor_optimizer = LeanAdam(actor.parameters(), lr=args.policy_lr)
     critic_optimizer = LeanAdam(critic.parameters(), lr=args.q_lr)
     temperature_optimizer = LeanAdam([log_temperature], lr=args.temperature_lr)
     rb = ReplayBuffer(obs_dim, action_dim, args.buffer_size, device, seed=args.seed)
 
-    # ---- what a checkpoint holds (the replay buffer and the RNGs are added by the loop).
-    stateful = {
-        "actor": actor,
-        "critic": critic,
-        "critic_target": critic_target,
-        "log_temperature": log_temperature,
-        "actor_optimizer": actor_optimizer,
-        "critic_optimizer": critic_optimizer,
-        "temperature_optimizer": temperature_optimizer,
-    }
+    # ---- what a checkpoint holds: every module, optimizer and tensor, the replay and the RNGs.
+    checkpoint = RunCheckpoint(
+        folder.checkpoint,
+        args,
+        stateful={
+            "actor": actor,
+            "critic": critic,
+            "critic_target": critic_target,
+            "log_temperature": log_temperature,
+            "actor_optimizer": actor_optimizer,
+            "critic_optimizer": critic_optimizer,
+            "temperature_optimizer": temperature_optimizer,
+        },
+        replay=rb,
+        np_rng=np_rng,
+    )
 
     def sequence_cost(history: np.ndarray, valid: np.ndarray, action: torch.Tensor) -> torch.Tensor:
         """cost(history, action) in bytes, as a tensor beside ``action`` (no gradient)."""
         costs = cost(history, valid, action.detach().cpu().numpy())
         return torch.from_numpy(costs).to(action.device)
 
-    def update_critic(data: Batch, history: np.ndarray, valid: np.ndarray) -> Stats:
-        temperature = log_temperature.detach().exp()
-        with torch.no_grad():
-            next_action, next_log_pi = actor.sample(data.next_obs)
-            bonus = temperature * sequence_cost(history, valid, next_action)
-            next_q = critic_target(data.next_obs, next_action).min(0).values
-            target_q = data.reward + args.gamma * (1.0 - data.terminated) * (
-                next_q - temperature * next_log_pi + bonus
-            )
-        q = critic(data.obs, data.action)
-        # Each member's mean squared TD error, summed over the members.
-        critic_loss = critic.num_critics * nn.functional.mse_loss(q, target_q.expand_as(q))
-        critic_optimizer.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        critic_optimizer.step()
-        # Statistics as callables: the loop computes them only on logging steps.
-        return {
-            "losses/critic_loss": lambda: critic_loss,
-            "losses/q_mean": lambda: q.mean(),
-            "lz/bonus": lambda: bonus.mean(),
-        }
+    # ---- the loop: random actions until learning_starts, then the policy and one update per step.
+    start_step, episode = checkpoint.load() if args.resume else (0, 0)
+    log = RunLogger(folder, args, start_step, resumed=args.resume)
+    obs, _ = env.reset(seed=episode_seed(args.seed, episode))  # every episode has its own seed
+    prev_action = np.zeros(action_dim, np.float32)
+    episode_return, episode_length = 0.0, 0
+    next_checkpoint = (start_step // args.checkpoint_every + 1) * args.checkpoint_every
+    actor_loss = None  # the actor's statistics are logged from its first update on
+    for global_step in range(start_step, args.total_timesteps):
+        step = global_step + 1  # env steps taken, the x-axis of every log
+        if global_step < args.learning_starts:
+            action = np_rng.uniform(-1.0, 1.0, action_dim).astype(np.float32)
+        else:
+            action = policy.act(obs, deterministic=False)
+        next_obs, reward, terminated, truncated, _ = env.step(scaler.to_env(action))
+        rb.add(obs, action, reward, next_obs, terminated, prev_action, episode_length)
+        obs, prev_action = next_obs, action
+        episode_return += float(reward)
+        episode_length += 1
 
-    def update_actor(obs: torch.Tensor, history: np.ndarray, valid: np.ndarray) -> Stats:
-        temperature = log_temperature.detach().exp()
-        action, log_pi = actor.sample(obs)
-        critic.requires_grad_(False)  # gradients flow through Q to the action only
-        q = critic(obs, action).min(0).values
-        critic.requires_grad_(True)
-        action_cost = sequence_cost(history, valid, action)
-        actor_loss = (temperature * log_pi - q - temperature * action_cost).mean()
-        actor_optimizer.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        actor_optimizer.step()
-        stats = {
-            "losses/actor_loss": lambda: actor_loss,
-            "losses/entropy": lambda: -log_pi.mean(),
-            "lz/bytes_per_action": lambda: -action_cost.mean(),
-        }
-        if args.autotune_temperature:
-            entropy_gap = (log_pi.detach() + target_entropy).mean()
-            dual_step(temperature_optimizer, log_temperature, entropy_gap)
-        stats["losses/temperature"] = lambda: log_temperature.exp()
-        return stats
+        if global_step >= args.learning_starts:
+            idx = rb.sample_indices(args.batch_size)
+            data = rb.gather(idx)
+            # A fresh history length per update; windows[:, i] is a_{t-L+i}, and before_t
+            # actions precede a_t within its episode.
+            length = int(np_rng.integers(args.history_min, args.history_max + 1))
+            windows, before_t = rb.action_windows(idx, length)
 
-    def update(global_step: int) -> Stats:
-        """One LZ-SAC step: a fresh history length, the batch's action windows, then SAC's order."""
-        idx = rb.sample_indices(args.batch_size)
-        data = rb.gather(idx)
-        length = int(np_rng.integers(args.history_min, args.history_max + 1))
-        # windows[:, i] is a_{t-L+i}; before_t actions precede a_t within its episode.
-        windows, before_t = rb.action_windows(idx, length)
-        # At s_{t+1} the history ends with a_t; at s_t it ends with a_{t-1}.
-        stats = update_critic(data, windows[:, 1:], np.minimum(before_t + 1, length))
-        if global_step % args.policy_frequency == 0:
-            stats.update(update_actor(data.obs, windows[:, :-1], before_t))
-        if global_step % args.target_network_frequency == 0:
-            soft_update(critic_target, critic, args.tau)
-        stats["lz/history_length"] = float(length)
-        return stats
+            # ---- critic: the soft TD target plus the cost of a' after the history up to a_t.
+            temperature = log_temperature.detach().exp()
+            with torch.no_grad():
+                next_action, next_log_pi = actor.sample(data.next_obs)
+                next_valid = np.minimum(before_t + 1, length)  # at s_{t+1} a_t ends the history
+                bonus = temperature * sequence_cost(windows[:, 1:], next_valid, next_action)
+                next_q = critic_target(data.next_obs, next_action).min(0).values
+                target_q = data.reward + args.gamma * (1.0 - data.terminated) * (
+                    next_q - temperature * next_log_pi + bonus
+                )
+            q = critic(data.obs, data.action)
+            # Each member's mean squared TD error, summed over the members.
+            critic_loss = critic.num_critics * nn.functional.mse_loss(q, target_q.expand_as(q))
+            critic_optimizer.zero_grad(set_to_none=True)
+            critic_loss.backward()
+            critic_optimizer.step()
 
-    # ---- the loop (act, store, update once per step after learning_starts, evaluate, checkpoint).
-    result, _ = train(
-        args,
-        folder=folder,
-        env=env,
-        eval_env=eval_env,
-        scaler=scaler,
-        policy=policy,
-        replay=rb,
-        stateful=stateful,
-        np_rng=np_rng,
-        update=update,
-    )
+            # ---- actor and temperature, every policy_frequency steps; at s_t the history
+            # ends with a_{t-1}.
+            if global_step % args.policy_frequency == 0:
+                pi_action, log_pi = actor.sample(data.obs)
+                critic.requires_grad_(False)  # gradients flow through Q to the action only
+                q_pi = critic(data.obs, pi_action).min(0).values
+                critic.requires_grad_(True)
+                action_cost = sequence_cost(windows[:, :-1], before_t, pi_action)
+                actor_loss = (temperature * log_pi - q_pi - temperature * action_cost).mean()
+                actor_optimizer.zero_grad(set_to_none=True)
+                actor_loss.backward()
+                actor_optimizer.step()
+                if args.autotune_temperature:
+                    entropy_gap = (log_pi.detach() + target_entropy).mean()
+                    dual_step(temperature_optimizer, log_temperature, entropy_gap)
+            if global_step % args.target_network_frequency == 0:
+                soft_update(critic_target, critic, args.tau)
+
+            if step % args.log_every == 0:  # statistics are computed on logging steps only
+                stats = {
+                    "losses/critic_loss": critic_loss,
+                    "losses/q_mean": q.mean(),
+                    "lz/bonus": bonus.mean(),
+                }
+                if actor_loss is not None:
+                    stats["losses/actor_loss"] = actor_loss
+                    stats["losses/entropy"] = -log_pi.mean()
+                    stats["lz/bytes_per_action"] = -action_cost.mean()
+                    stats["losses/temperature"] = log_temperature.exp()
+                stats["lz/history_length"] = length
+                log.scalars(step, stats)
+        if step % args.log_every == 0:
+            log.sps(step)
+        if step % args.eval_every == 0 or step == args.total_timesteps:
+            result = evaluate(policy, eval_env, scaler, args.eval_episodes, seed=EVAL_SEED)
+            log.evaluation(step, result.returns)
+        log.progress.update(1)
+
+        if terminated or truncated:
+            log.episode(step, episode_return, episode_length)
+            episode += 1
+            obs, _ = env.reset(seed=episode_seed(args.seed, episode))
+            prev_action = np.zeros(action_dim, np.float32)
+            episode_return, episode_length = 0.0, 0
+            # At the first episode end after every checkpoint_every steps: a resumed run
+            # replays exactly what this one would have done.
+            if next_checkpoint <= step < args.total_timesteps:
+                checkpoint.save(step, episode)
+                next_checkpoint = (step // args.checkpoint_every + 1) * args.checkpoint_every
+    log.close()
+
     # ---- outputs: the policy, the final evaluation's trajectories and a summary.
     summary_extra = {"codec": args.codec}
     return finish(

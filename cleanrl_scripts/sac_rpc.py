@@ -30,23 +30,25 @@ from torch import nn
 
 from terl_wrappers.entropy_model import mlp, squash_log_std
 from terl_wrappers.rl import (
-    Batch,
+    EVAL_SEED,
     GaussianEncoder,
     LeanAdam,
     Policy,
     ReplayBuffer,
+    RunCheckpoint,
     RunFolder,
+    RunLogger,
     SACArgs,
     SquashedGaussianActor,
-    Stats,
     TwinQ,
     dual_step,
+    episode_seed,
+    evaluate,
     finish,
     gaussian_kl,
     make_envs,
     setup_torch,
     soft_update,
-    train,
 )
 
 SCRIPT = "sac_rpc"
@@ -130,6 +132,8 @@ def main(args: Args) -> dict[str, float]:
     log_lambda = torch.tensor(math.log(args.lambda_init), device=device, requires_grad=True)
     log_lambda_bound = math.log(args.lambda_max)
     # One objective trains actor, encoder and latent model.
+    # LeanAdam is torch.optim.Adam(fused=True), bit for bit, with less bookkeeping around the
+    # kernel: SAC's many small optimizer steps spend much of their time there (rl/optim.py).
     actor_optimizer = LeanAdam(
         [*actor.parameters(), *encoder.parameters(), *latent_model.parameters()],
         lr=args.policy_lr,
@@ -139,98 +143,128 @@ def main(args: Args) -> dict[str, float]:
     lambda_optimizer = LeanAdam([log_lambda], lr=args.lambda_lr)
     rb = ReplayBuffer(obs_dim, action_dim, args.buffer_size, device, seed=args.seed)
 
-    # ---- what a checkpoint holds (the replay buffer and the RNGs are added by the loop).
-    stateful = {
-        "encoder": encoder,
-        "latent_model": latent_model,
-        "actor": actor,
-        "critic": critic,
-        "critic_target": critic_target,
-        "log_temperature": log_temperature,
-        "log_lambda": log_lambda,
-        "actor_optimizer": actor_optimizer,
-        "critic_optimizer": critic_optimizer,
-        "temperature_optimizer": temperature_optimizer,
-        "lambda_optimizer": lambda_optimizer,
-    }
-
-    def joint_update(data: Batch, actor_step: bool) -> Stats:
-        temperature, lam = log_temperature.detach().exp(), log_lambda.detach().exp()
-        # Encoder, latent model and policy at s_t and s_{t+1}; with gradients on actor steps,
-        # whose objective reuses them (the critic's target only reads them, detached).
-        with torch.set_grad_enabled(actor_step):
-            mean, std = encoder.distribution(torch.cat([data.obs, data.next_obs]))
-            z_all = mean + std * torch.randn_like(mean)
-            z, next_z = z_all.chunk(2)
-            next_mean, next_std = mean.chunk(2)[1], std.chunk(2)[1]
-            prior_mean, prior_std = latent_model(z.detach(), data.action)
-            kl = gaussian_kl(next_mean, next_std, prior_mean, prior_std)
-            next_action, next_log_pi = actor.sample(next_z)
-
-        # ---- critic: SAC's TD loss with r' = r - lambda KL(e(.|s') || m(.|z, a)).
-        with torch.no_grad():
-            reward_rpc = data.reward - lam * kl.detach()
-            next_q = critic_target(data.next_obs, next_action.detach()).min(0).values
-            target_q = reward_rpc + args.gamma * (1.0 - data.terminated) * (
-                next_q - temperature * next_log_pi.detach()
-            )
-        q = critic(data.obs, data.action)
-        # Each member's mean squared TD error, summed over the members.
-        critic_loss = critic.num_critics * nn.functional.mse_loss(q, target_q.expand_as(q))
-        critic_optimizer.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        critic_optimizer.step()
-        # Statistics as callables: the loop computes them only on logging steps.
-        stats = {
-            "losses/critic_loss": lambda: critic_loss,
-            "losses/q_mean": lambda: q.mean(),
-            "rpc/kl": lambda: kl.mean(),
-        }
-        if not actor_step:
-            return stats
-
-        # ---- actor, encoder and latent model: SAC's actor loss at s_{t+1} + lambda * KL.
-        critic.requires_grad_(False)  # Q passes gradients to the action, not to itself
-        q_new = critic(data.next_obs, next_action).min(0).values
-        critic.requires_grad_(True)
-        actor_loss = (temperature * next_log_pi - q_new).mean() + lam * kl.mean()
-        actor_optimizer.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        actor_optimizer.step()
-        stats["losses/actor_loss"] = lambda: actor_loss
-        stats["losses/entropy"] = lambda: -next_log_pi.mean()
-        if args.autotune_temperature:
-            entropy_gap = (next_log_pi.detach() + target_entropy).mean()
-            dual_step(temperature_optimizer, log_temperature, entropy_gap)
-        # Dual ascent: lambda grows while the mean cost is above the budget.
-        dual_step(lambda_optimizer, log_lambda, kl.detach().mean() - args.kl_budget)
-        with torch.no_grad():
-            log_lambda.clamp_(-log_lambda_bound, log_lambda_bound)
-        stats["losses/temperature"] = lambda: log_temperature.exp()
-        stats["rpc/lambda"] = lambda: log_lambda.exp()
-        return stats
-
-    def update(global_step: int) -> Stats:
-        """One RPC step: critic every step; actor, encoder, model, lambda and targets every 2."""
-        actor_step = global_step % args.policy_frequency == 0
-        stats = joint_update(rb.sample(args.batch_size), actor_step)
-        if global_step % args.target_network_frequency == 0:
-            soft_update(critic_target, critic, args.tau)
-        return stats
-
-    # ---- the loop: act on a sampled z, store, update once per step after learning_starts.
-    result, _ = train(
+    # ---- what a checkpoint holds: every module, optimizer and tensor, the replay and the RNGs.
+    checkpoint = RunCheckpoint(
+        folder.checkpoint,
         args,
-        folder=folder,
-        env=env,
-        eval_env=eval_env,
-        scaler=scaler,
-        policy=policy,
+        stateful={
+            "encoder": encoder,
+            "latent_model": latent_model,
+            "actor": actor,
+            "critic": critic,
+            "critic_target": critic_target,
+            "log_temperature": log_temperature,
+            "log_lambda": log_lambda,
+            "actor_optimizer": actor_optimizer,
+            "critic_optimizer": critic_optimizer,
+            "temperature_optimizer": temperature_optimizer,
+            "lambda_optimizer": lambda_optimizer,
+        },
         replay=rb,
-        stateful=stateful,
         np_rng=np_rng,
-        update=update,
     )
+
+    # ---- the loop: act on a sampled z, store, one update per step after learning_starts.
+    start_step, episode = checkpoint.load() if args.resume else (0, 0)
+    log = RunLogger(folder, args, start_step, resumed=args.resume)
+    obs, _ = env.reset(seed=episode_seed(args.seed, episode))  # every episode has its own seed
+    prev_action = np.zeros(action_dim, np.float32)
+    episode_return, episode_length = 0.0, 0
+    next_checkpoint = (start_step // args.checkpoint_every + 1) * args.checkpoint_every
+    actor_loss = None  # the actor's statistics are logged from its first update on
+    for global_step in range(start_step, args.total_timesteps):
+        step = global_step + 1  # env steps taken, the x-axis of every log
+        if global_step < args.learning_starts:
+            action = np_rng.uniform(-1.0, 1.0, action_dim).astype(np.float32)
+        else:
+            action = policy.act(obs, deterministic=False)
+        next_obs, reward, terminated, truncated, _ = env.step(scaler.to_env(action))
+        rb.add(obs, action, reward, next_obs, terminated, prev_action, episode_length)
+        obs, prev_action = next_obs, action
+        episode_return += float(reward)
+        episode_length += 1
+
+        if global_step >= args.learning_starts:
+            data = rb.sample(args.batch_size)
+            # Critic every step; actor, encoder, model and lambda every policy_frequency steps.
+            actor_step = global_step % args.policy_frequency == 0
+            temperature, lam = log_temperature.detach().exp(), log_lambda.detach().exp()
+            # Encoder, latent model and policy at s_t and s_{t+1}; with gradients on actor steps,
+            # whose objective reuses them (the critic's target only reads them, detached).
+            with torch.set_grad_enabled(actor_step):
+                mean, std = encoder.distribution(torch.cat([data.obs, data.next_obs]))
+                z_all = mean + std * torch.randn_like(mean)
+                z, next_z = z_all.chunk(2)
+                next_mean, next_std = mean.chunk(2)[1], std.chunk(2)[1]
+                prior_mean, prior_std = latent_model(z.detach(), data.action)
+                kl = gaussian_kl(next_mean, next_std, prior_mean, prior_std)
+                next_action, next_log_pi = actor.sample(next_z)
+
+            # ---- critic: SAC's TD loss with r' = r - lambda KL(e(.|s') || m(.|z, a)).
+            with torch.no_grad():
+                reward_rpc = data.reward - lam * kl.detach()
+                next_q = critic_target(data.next_obs, next_action.detach()).min(0).values
+                target_q = reward_rpc + args.gamma * (1.0 - data.terminated) * (
+                    next_q - temperature * next_log_pi.detach()
+                )
+            q = critic(data.obs, data.action)
+            # Each member's mean squared TD error, summed over the members.
+            critic_loss = critic.num_critics * nn.functional.mse_loss(q, target_q.expand_as(q))
+            critic_optimizer.zero_grad(set_to_none=True)
+            critic_loss.backward()
+            critic_optimizer.step()
+
+            # ---- actor, encoder and latent model: SAC's actor loss at s_{t+1} + lambda * KL.
+            if actor_step:
+                critic.requires_grad_(False)  # Q passes gradients to the action, not to itself
+                q_new = critic(data.next_obs, next_action).min(0).values
+                critic.requires_grad_(True)
+                actor_loss = (temperature * next_log_pi - q_new).mean() + lam * kl.mean()
+                actor_optimizer.zero_grad(set_to_none=True)
+                actor_loss.backward()
+                actor_optimizer.step()
+                actor_next_log_pi = next_log_pi  # for the log: critic-only steps sample anew
+                if args.autotune_temperature:
+                    entropy_gap = (next_log_pi.detach() + target_entropy).mean()
+                    dual_step(temperature_optimizer, log_temperature, entropy_gap)
+                # Dual ascent: lambda grows while the mean cost is above the budget.
+                dual_step(lambda_optimizer, log_lambda, kl.detach().mean() - args.kl_budget)
+                with torch.no_grad():
+                    log_lambda.clamp_(-log_lambda_bound, log_lambda_bound)
+            if global_step % args.target_network_frequency == 0:
+                soft_update(critic_target, critic, args.tau)
+
+            if step % args.log_every == 0:  # statistics are computed on logging steps only
+                stats = {
+                    "losses/critic_loss": critic_loss,
+                    "losses/q_mean": q.mean(),
+                    "rpc/kl": kl.mean(),
+                }
+                if actor_loss is not None:
+                    stats["losses/actor_loss"] = actor_loss
+                    stats["losses/entropy"] = -actor_next_log_pi.mean()
+                    stats["losses/temperature"] = log_temperature.exp()
+                    stats["rpc/lambda"] = log_lambda.exp()
+                log.scalars(step, stats)
+        if step % args.log_every == 0:
+            log.sps(step)
+        if step % args.eval_every == 0 or step == args.total_timesteps:
+            result = evaluate(policy, eval_env, scaler, args.eval_episodes, seed=EVAL_SEED)
+            log.evaluation(step, result.returns)
+        log.progress.update(1)
+
+        if terminated or truncated:
+            log.episode(step, episode_return, episode_length)
+            episode += 1
+            obs, _ = env.reset(seed=episode_seed(args.seed, episode))
+            prev_action = np.zeros(action_dim, np.float32)
+            episode_return, episode_length = 0.0, 0
+            # At the first episode end after every checkpoint_every steps: a resumed run
+            # replays exactly what this one would have done.
+            if next_checkpoint <= step < args.total_timesteps:
+                checkpoint.save(step, episode)
+                next_checkpoint = (step // args.checkpoint_every + 1) * args.checkpoint_every
+    log.close()
 
     # ---- outputs: the policy (deterministic: acts on the encoder's mean), trajectories, summary.
     lam = log_lambda.exp().item()

@@ -36,22 +36,24 @@ from torch import nn
 from terl_wrappers import EntropyModelConfig, TrajectoryEntropyModel, paper_alpha
 from terl_wrappers.entropy_model import LOG_2, trajectory_log_q
 from terl_wrappers.rl import (
-    Batch,
+    EVAL_SEED,
     EvalResult,
     LeanAdam,
     Policy,
     ReplayBuffer,
+    RunCheckpoint,
     RunFolder,
+    RunLogger,
     SACArgs,
     SquashedGaussianActor,
-    Stats,
     TwinQ,
     dual_step,
+    episode_seed,
+    evaluate,
     finish,
     make_envs,
     setup_torch,
     soft_update,
-    train,
 )
 
 SCRIPT = "sac_terl"
@@ -127,6 +129,8 @@ def main(args: Args) -> dict[str, float]:
     log_alpha.requires_grad_(args.autotune_alpha)
     log_alpha_bounds = (math.log(1e-8), 0.0)
     # One objective trains actor, encoder and predictor: one optimizer, two learning rates.
+    # LeanAdam is torch.optim.Adam(fused=True), bit for bit, with less bookkeeping around the
+    # kernel: SAC's many small optimizer steps spend much of their time there (rl/optim.py).
     actor_optimizer = LeanAdam(
         [
             {"params": actor.parameters(), "lr": args.policy_lr},
@@ -138,124 +142,156 @@ def main(args: Args) -> dict[str, float]:
     alpha_optimizer = LeanAdam([log_alpha], lr=args.alpha_lr)
     rb = ReplayBuffer(obs_dim, action_dim, args.buffer_size, device, seed=args.seed)
 
-    # ---- what a checkpoint holds (the replay buffer and the RNGs are added by the loop).
-    stateful = {
-        "model": model,
-        "actor": actor,
-        "critic": critic,
-        "critic_target": critic_target,
-        "log_temperature": log_temperature,
-        "log_alpha": log_alpha,
-        "actor_optimizer": actor_optimizer,
-        "critic_optimizer": critic_optimizer,
-        "temperature_optimizer": temperature_optimizer,
-        "alpha_optimizer": alpha_optimizer,
-    }
+    # ---- what a checkpoint holds: every module, optimizer and tensor, the replay and the RNGs.
+    checkpoint = RunCheckpoint(
+        folder.checkpoint,
+        args,
+        stateful={
+            "model": model,
+            "actor": actor,
+            "critic": critic,
+            "critic_target": critic_target,
+            "log_temperature": log_temperature,
+            "log_alpha": log_alpha,
+            "actor_optimizer": actor_optimizer,
+            "critic_optimizer": critic_optimizer,
+            "temperature_optimizer": temperature_optimizer,
+            "alpha_optimizer": alpha_optimizer,
+        },
+        replay=rb,
+        np_rng=np_rng,
+    )
 
-    def joint_update(data: Batch, actor_step: bool) -> Stats:
-        temperature, alpha = log_temperature.detach().exp(), log_alpha.detach().exp()
-        # Encoder, predictor and policy at s_t and s_{t+1}; with gradients on actor steps, whose
-        # objective reuses them (the critic's target only reads them, detached).
-        with torch.set_grad_enabled(actor_step):
-            latent = model.encode(torch.cat([data.obs, data.next_obs]))
-            z, next_z = latent.chunk(2)
-            log_q = model.log_prob_latent(z, data.action, next_z, data.prev_action)
-            if actor_step and args.actor_objective == "resampled":
-                # a~_{t+1} and the objective's fresh a~_t ~ pi(.|z_t) in one pass over [z; z'].
-                actions, log_pis = actor.sample(latent)
-                next_action = actions.chunk(2)[1]
-                log_pi, next_log_pi = log_pis.chunk(2)
-            else:
-                next_action, next_log_pi = actor.sample(next_z)
-
-        # ---- critic: SAC's TD loss with r* = r + alpha log q(a_t | z_t, z_{t+1}, a_{t-1}).
-        with torch.no_grad():
-            bonus = alpha * log_q.detach()
-            reward_star = data.reward + bonus
-            next_q = critic_target(data.next_obs, next_action.detach()).min(0).values
-            target_q = reward_star + args.gamma * (1.0 - data.terminated) * (
-                next_q - temperature * next_log_pi.detach()
-            )
-        q = critic(data.obs, data.action)
-        # Each member's mean squared TD error, summed over the members.
-        critic_loss = critic.num_critics * nn.functional.mse_loss(q, target_q.expand_as(q))
-        critic_optimizer.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        critic_optimizer.step()
-        # Statistics as callables: the loop computes them only on logging steps.
-        stats = {
-            "losses/critic_loss": lambda: critic_loss,
-            "losses/q_mean": lambda: q.mean(),
-            "terl/log_q": lambda: log_q.mean(),
-            "terl/bits_per_step": lambda: -log_q.mean() / LOG_2,
-            "terl/bonus_share": lambda: bonus.abs().mean() / (reward_star.abs().mean() + 1e-12),
-        }
-        if not actor_step:
-            return stats
-
-        # ---- actor, encoder and predictor: the paper's joint objective, maximized.
-        if args.actor_objective == "literal":
-            log_pi = actor.log_prob(z, data.action)  # the replayed a_t, as the paper writes it
-        # (resampled: log_pi is that of the fresh a~_t, drawn above with a~_{t+1})
-        critic.requires_grad_(False)  # Q passes gradients to the action, not to itself
-        next_q_online = critic(data.next_obs, next_action).min(0).values
-        critic.requires_grad_(True)
-        objective = (
-            alpha * log_q
-            - temperature * log_pi
-            + args.gamma * (next_q_online - temperature * next_log_pi)
-        )
-        actor_loss = -objective.mean()
-        actor_optimizer.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        actor_optimizer.step()
-        stats["losses/actor_loss"] = lambda: actor_loss
-        stats["losses/entropy"] = lambda: -next_log_pi.mean()
-        if args.autotune_temperature:
-            # Fresh samples at s_{t+1} under both objectives (the literal log_pi is not a sample).
-            entropy_gap = (next_log_pi.detach() + target_entropy).mean()
-            dual_step(temperature_optimizer, log_temperature, entropy_gap)
-        if args.autotune_alpha:
-            # Dual ascent: alpha grows while the bits per step exceed the target.
-            bits = -log_q.detach().mean() / LOG_2
-            dual_step(alpha_optimizer, log_alpha, bits - args.target_bits)
-            with torch.no_grad():
-                log_alpha.clamp_(*log_alpha_bounds)
-        stats["losses/temperature"] = lambda: log_temperature.exp()
-        stats["terl/alpha"] = lambda: log_alpha.exp()
-        return stats
-
-    def update(global_step: int) -> Stats:
-        """One TERL step: critic every step; actor, encoder, predictor and targets every 2."""
-        actor_step = global_step % args.policy_frequency == 0
-        stats = joint_update(rb.sample(args.batch_size), actor_step)
-        if global_step % args.target_network_frequency == 0:
-            soft_update(critic_target, critic, args.tau)
-        return stats
-
-    def evaluation_bits(result: EvalResult) -> dict[str, float]:
+    def evaluation_bits(result: EvalResult) -> float:
         """Bits per step of the evaluation's actions under the current predictor."""
         normalized = np.stack([scaler.to_normalized(a) for a in result.actions])
         log_q = trajectory_log_q(model, result.states, normalized, result.lengths)
-        return {"eval/bits_per_step": float(-log_q.mean() / LOG_2)}
+        return float(-log_q.mean() / LOG_2)
 
-    # ---- the loop: act on z, store (with a_{t-1}), update once per step after learning_starts.
-    result, evaluation = train(
-        args,
-        folder=folder,
-        env=env,
-        eval_env=eval_env,
-        scaler=scaler,
-        policy=policy,
-        replay=rb,
-        stateful=stateful,
-        np_rng=np_rng,
-        update=update,
-        evaluation_scalars=evaluation_bits,
-    )
+    # ---- the loop: act on z, store (with a_{t-1}), one update per step after learning_starts.
+    start_step, episode = checkpoint.load() if args.resume else (0, 0)
+    log = RunLogger(folder, args, start_step, resumed=args.resume)
+    obs, _ = env.reset(seed=episode_seed(args.seed, episode))  # every episode has its own seed
+    prev_action = np.zeros(action_dim, np.float32)
+    episode_return, episode_length = 0.0, 0
+    next_checkpoint = (start_step // args.checkpoint_every + 1) * args.checkpoint_every
+    actor_loss = None  # the actor's statistics are logged from its first update on
+    for global_step in range(start_step, args.total_timesteps):
+        step = global_step + 1  # env steps taken, the x-axis of every log
+        if global_step < args.learning_starts:
+            action = np_rng.uniform(-1.0, 1.0, action_dim).astype(np.float32)
+        else:
+            action = policy.act(obs, deterministic=False)
+        next_obs, reward, terminated, truncated, _ = env.step(scaler.to_env(action))
+        rb.add(obs, action, reward, next_obs, terminated, prev_action, episode_length)
+        obs, prev_action = next_obs, action
+        episode_return += float(reward)
+        episode_length += 1
+
+        if global_step >= args.learning_starts:
+            data = rb.sample(args.batch_size)
+            # Critic every step; actor, encoder, predictor (and the duals) every policy_frequency.
+            actor_step = global_step % args.policy_frequency == 0
+            temperature, alpha = log_temperature.detach().exp(), log_alpha.detach().exp()
+            # Encoder, predictor and policy at s_t and s_{t+1}; with gradients on actor steps,
+            # whose objective reuses them (the critic's target only reads them, detached).
+            with torch.set_grad_enabled(actor_step):
+                latent = model.encode(torch.cat([data.obs, data.next_obs]))
+                z, next_z = latent.chunk(2)
+                log_q = model.log_prob_latent(z, data.action, next_z, data.prev_action)
+                if actor_step and args.actor_objective == "resampled":
+                    # a~_{t+1} and the objective's fresh a~_t ~ pi(.|z_t) in one pass over [z; z'].
+                    actions, log_pis = actor.sample(latent)
+                    next_action = actions.chunk(2)[1]
+                    log_pi, next_log_pi = log_pis.chunk(2)
+                else:
+                    next_action, next_log_pi = actor.sample(next_z)
+
+            # ---- critic: SAC's TD loss with r* = r + alpha log q(a_t | z_t, z_{t+1}, a_{t-1}).
+            with torch.no_grad():
+                bonus = alpha * log_q.detach()
+                reward_star = data.reward + bonus
+                next_q = critic_target(data.next_obs, next_action.detach()).min(0).values
+                target_q = reward_star + args.gamma * (1.0 - data.terminated) * (
+                    next_q - temperature * next_log_pi.detach()
+                )
+            q = critic(data.obs, data.action)
+            # Each member's mean squared TD error, summed over the members.
+            critic_loss = critic.num_critics * nn.functional.mse_loss(q, target_q.expand_as(q))
+            critic_optimizer.zero_grad(set_to_none=True)
+            critic_loss.backward()
+            critic_optimizer.step()
+
+            # ---- actor, encoder and predictor: the paper's joint objective, maximized.
+            if actor_step:
+                if args.actor_objective == "literal":
+                    log_pi = actor.log_prob(z, data.action)  # the replayed a_t, as written
+                # (resampled: log_pi is that of the fresh a~_t, drawn above with a~_{t+1})
+                critic.requires_grad_(False)  # Q passes gradients to the action, not to itself
+                next_q_online = critic(data.next_obs, next_action).min(0).values
+                critic.requires_grad_(True)
+                objective = (
+                    alpha * log_q
+                    - temperature * log_pi
+                    + args.gamma * (next_q_online - temperature * next_log_pi)
+                )
+                actor_loss = -objective.mean()
+                actor_optimizer.zero_grad(set_to_none=True)
+                actor_loss.backward()
+                actor_optimizer.step()
+                actor_next_log_pi = next_log_pi  # for the log: critic-only steps sample anew
+                if args.autotune_temperature:
+                    # Fresh samples at s_{t+1} under both objectives (the literal log_pi is
+                    # not a sample).
+                    entropy_gap = (next_log_pi.detach() + target_entropy).mean()
+                    dual_step(temperature_optimizer, log_temperature, entropy_gap)
+                if args.autotune_alpha:
+                    # Dual ascent: alpha grows while the bits per step exceed the target.
+                    bits = -log_q.detach().mean() / LOG_2
+                    dual_step(alpha_optimizer, log_alpha, bits - args.target_bits)
+                    with torch.no_grad():
+                        log_alpha.clamp_(*log_alpha_bounds)
+            if global_step % args.target_network_frequency == 0:
+                soft_update(critic_target, critic, args.tau)
+
+            if step % args.log_every == 0:  # statistics are computed on logging steps only
+                stats = {
+                    "losses/critic_loss": critic_loss,
+                    "losses/q_mean": q.mean(),
+                    "terl/log_q": log_q.mean(),
+                    "terl/bits_per_step": -log_q.mean() / LOG_2,
+                    "terl/bonus_share": bonus.abs().mean() / (reward_star.abs().mean() + 1e-12),
+                }
+                if actor_loss is not None:
+                    stats["losses/actor_loss"] = actor_loss
+                    stats["losses/entropy"] = -actor_next_log_pi.mean()
+                    stats["losses/temperature"] = log_temperature.exp()
+                    stats["terl/alpha"] = log_alpha.exp()
+                log.scalars(step, stats)
+        if step % args.log_every == 0:
+            log.sps(step)
+        if step % args.eval_every == 0 or step == args.total_timesteps:
+            result = evaluate(policy, eval_env, scaler, args.eval_episodes, seed=EVAL_SEED)
+            eval_bits = evaluation_bits(result)
+            log.evaluation(step, result.returns)
+            log.scalars(step, {"eval/bits_per_step": eval_bits})
+        log.progress.update(1)
+
+        if terminated or truncated:
+            log.episode(step, episode_return, episode_length)
+            episode += 1
+            obs, _ = env.reset(seed=episode_seed(args.seed, episode))
+            prev_action = np.zeros(action_dim, np.float32)
+            episode_return, episode_length = 0.0, 0
+            # At the first episode end after every checkpoint_every steps: a resumed run
+            # replays exactly what this one would have done.
+            if next_checkpoint <= step < args.total_timesteps:
+                checkpoint.save(step, episode)
+                next_checkpoint = (step // args.checkpoint_every + 1) * args.checkpoint_every
+    log.close()
 
     # ---- outputs: the policy (with the whole entropy model), trajectories and a summary.
-    alpha, bits = log_alpha.exp().item(), evaluation["eval/bits_per_step"]
+    alpha = log_alpha.exp().item()
     return finish(
         args,
         SCRIPT,
@@ -264,9 +300,9 @@ def main(args: Args) -> dict[str, float]:
         result=result,
         encoder={"kind": "terl", "config": model.config.to_dict()},
         policy_extra={"entropy_model": model.state_dict(), "alpha": alpha},
-        summary_extra={"alpha": alpha, "eval_bits_per_step": bits},
+        summary_extra={"alpha": alpha, "eval_bits_per_step": eval_bits},
         message=(
-            f"; the policy's actions cost {bits:.2f} bits per step under the learned "
+            f"; the policy's actions cost {eval_bits:.2f} bits per step under the learned "
             f"predictor (alpha = {alpha:.2g})"
         ),
     )

@@ -5,6 +5,7 @@ from terl_wrappers.rl.common import (
     ActionScaler,
     EvalResult,
     Policy,
+    RunCheckpoint,
     episode_seed,
     evaluate,
     load_checkpoint,
@@ -13,7 +14,6 @@ from terl_wrappers.rl.common import (
     save_policy,
     write_summary,
 )
-from terl_wrappers.rl.loop import EVAL_SEED, Stats, finish, make_envs, train
 from terl_wrappers.rl.networks import (
     GaussianEncoder,
     SquashedGaussianActor,
@@ -23,7 +23,14 @@ from terl_wrappers.rl.networks import (
 )
 from terl_wrappers.rl.optim import LeanAdam, dual_step
 from terl_wrappers.rl.replay import Batch, ReplayBuffer
-from terl_wrappers.rl.run import RunFolder, RunLogger, setup_torch
+from terl_wrappers.rl.run import (
+    EVAL_SEED,
+    RunFolder,
+    RunLogger,
+    finish,
+    make_envs,
+    setup_torch,
+)
 from terl_wrappers.rl.sequence_prior import CompressionCost
 
 __all__ = [
@@ -36,11 +43,11 @@ __all__ = [
     "LeanAdam",
     "Policy",
     "ReplayBuffer",
+    "RunCheckpoint",
     "RunFolder",
     "RunLogger",
     "SACArgs",
     "SquashedGaussianActor",
-    "Stats",
     "TwinQ",
     "dual_step",
     "episode_seed",
@@ -54,6 +61,5 @@ __all__ = [
     "save_policy",
     "setup_torch",
     "soft_update",
-    "train",
     "write_summary",
 ]

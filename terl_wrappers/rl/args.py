@@ -65,9 +65,6 @@ class SACArgs:
     """torch device: cpu, cuda, cuda:1, ... (auto picks cuda when available)"""
     torch_threads: int = 0
     """torch CPU threads; 0 keeps torch's default"""
-    fast_matmul: bool = False
-    """let float32 matmuls run on bf16 units with float32 accumulation (oneDNN on CPUs with AMX,
-    TF32 on CUDA), at lower precision; faster on some machines, slower on others: measure it"""
     log_every: int = 1_000
     """write losses and SPS to TensorBoard every this many steps"""
     progress: bool = True

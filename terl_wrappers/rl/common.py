@@ -1,6 +1,7 @@
 """Plumbing the CleanRL-style scripts share: action scaling, policies, evaluation, checkpoints.
 
-The algorithms themselves (losses, update order, the training loop) stay in each script.
+No algorithm lives here: the losses, their update order and the environment loop are written out
+in each script, which calls these helpers.
 """
 
 from __future__ import annotations
@@ -387,6 +388,62 @@ def load_checkpoint(
     replay.load_state_dict(ckpt["replay"])
     _set_rng_state(ckpt["rng"], np_rng)
     return int(ckpt["step"]), int(ckpt["episode"])
+
+
+class RunCheckpoint:
+    """A run's checkpoint: :func:`save_checkpoint` and :func:`load_checkpoint` bound to its state.
+
+    Args:
+        path: The checkpoint file.
+        args: The run's arguments (a dataclass).
+        stateful: Named modules, optimizers and tensors (as for :func:`save_checkpoint`).
+        replay: The replay buffer.
+        np_rng: The script's NumPy generator.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        args: Any,
+        *,
+        stateful: dict[str, Any],
+        replay: ReplayBuffer,
+        np_rng: np.random.Generator,
+    ) -> None:
+        self.path = Path(path)
+        self.args = args
+        self.stateful = stateful
+        self.replay = replay
+        self.np_rng = np_rng
+
+    def save(self, step: int, episode: int) -> Path:
+        """Write the checkpoint of ``step`` env steps, before training episode ``episode``."""
+        return save_checkpoint(
+            self.path,
+            step=step,
+            episode=episode,
+            args=self.args,
+            stateful=self.stateful,
+            replay=self.replay,
+            np_rng=self.np_rng,
+        )
+
+    def load(self) -> tuple[int, int]:
+        """Restore the state; return ``(step, episode)`` to continue from.
+
+        Raises:
+            ValueError: As :func:`load_checkpoint`, or if the checkpoint's step is not below
+                ``args.total_timesteps``.
+        """
+        step, episode = load_checkpoint(
+            self.path, stateful=self.stateful, replay=self.replay, np_rng=self.np_rng
+        )
+        if step >= self.args.total_timesteps:
+            raise ValueError(
+                f"--resume: {self.path} is at step {step}, not below --total-timesteps "
+                f"{self.args.total_timesteps}; pass a larger --total-timesteps to continue"
+            )
+        return step, episode
 
 
 def write_summary(path: str | os.PathLike[str], summary: dict[str, Any]) -> Path:

@@ -1,4 +1,7 @@
-"""The run folder, its TensorBoard writer and progress bar, shared by the scripts."""
+"""A run's plumbing, shared by the scripts: its folder, torch set-up, envs, logger and outputs.
+
+None of it is algorithm: each script's own loop calls these once each (or once per log line).
+"""
 
 from __future__ import annotations
 
@@ -7,12 +10,18 @@ import time
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
+from terl_wrappers.envs import make_env
 from terl_wrappers.rl.args import SACArgs
+from terl_wrappers.rl.common import ActionScaler, EvalResult, Policy, save_policy, write_summary
+
+EVAL_SEED = 10**6
+"""Reset seed of the first evaluation episode (the same episodes at every evaluation)."""
 
 
 class RunFolder:
@@ -55,7 +64,7 @@ class RunFolder:
 
 
 def setup_torch(args: SACArgs) -> torch.device:
-    """Seed torch, set its CPU threads and matmul precision, flush denormals; return the device.
+    """Seed torch, set its CPU threads, flush denormals; return the device.
 
     ``--device auto`` picks CUDA when available. Denormal floats (tiny Adam moments and
     activations) make CPU arithmetic several times slower; flushing them to zero costs nothing
@@ -65,15 +74,25 @@ def setup_torch(args: SACArgs) -> torch.device:
     torch.set_flush_denormal(True)
     if args.torch_threads:
         torch.set_num_threads(args.torch_threads)
-    if args.fast_matmul:
-        torch.backends.mkldnn.matmul.fp32_precision = "bf16"
-        torch.backends.cuda.matmul.fp32_precision = "tf32"
     if args.device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     device = torch.device(args.device)
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"--device {args.device}: CUDA is not available here")
     return device
+
+
+def make_envs(args: SACArgs) -> tuple[gym.Env[Any, Any], gym.Env[Any, Any], ActionScaler]:
+    """The training env, a separate evaluation env, and the action scaler of ``args.env_id``.
+
+    Raises:
+        TypeError: If the task's action space is not a Box.
+        ValueError: If an action bound is infinite.
+    """
+    kwargs = {"max_episode_steps": args.max_episode_steps} if args.max_episode_steps else {}
+    env = make_env(args.env_id, **kwargs)
+    eval_env = make_env(args.env_id, **kwargs)
+    return env, eval_env, ActionScaler(env.action_space)
 
 
 class RunLogger:
@@ -108,11 +127,11 @@ class RunLogger:
         self.last_return = float("nan")
         self.last_eval = float("nan")
 
-    def scalars(self, step: int, values: dict[str, Any]) -> None:
-        """Write scalars: numbers, tensors, or callables that give one (called only here)."""
-        with torch.no_grad():
-            for name, value in values.items():
-                self.writer.add_scalar(name, float(value() if callable(value) else value), step)
+    def scalars(self, step: int, values: dict[str, float | torch.Tensor]) -> None:
+        """Write scalars: numbers or one-element tensors (read with ``item()``, graph or not)."""
+        for name, value in values.items():
+            number = value.item() if isinstance(value, torch.Tensor) else float(value)
+            self.writer.add_scalar(name, number, step)
 
     def episode(self, step: int, raw_return: float, length: int) -> None:
         """Log a finished training episode's raw return and length."""
@@ -144,3 +163,62 @@ class RunLogger:
         """Close the progress bar and flush the TensorBoard logs."""
         self.progress.close()
         self.writer.close()
+
+
+def finish(
+    args: SACArgs,
+    script: str,
+    *,
+    folder: RunFolder,
+    policy: Policy,
+    result: EvalResult,
+    encoder: dict[str, Any] | None = None,
+    policy_extra: dict[str, Any] | None = None,
+    summary_extra: dict[str, Any] | None = None,
+    message: str = "",
+) -> dict[str, Any]:
+    """Write the run's outputs (``model.pt``, trajectories, ``summary.json``) and say where.
+
+    Args:
+        args: The run's arguments.
+        script: The script's name, recorded as the algorithm.
+        folder: The run folder.
+        policy: The trained policy.
+        result: The final evaluation.
+        encoder: How :func:`~terl_wrappers.rl.load_policy` rebuilds ``policy.encoder``.
+        policy_extra: More state for ``model.pt`` (e.g. the whole entropy model).
+        summary_extra: More numbers for ``summary.json``.
+        message: Appended to the first printed line (what else the run learned).
+
+    Returns:
+        The summary.
+    """
+    save_policy(
+        folder.model,
+        policy,
+        algorithm=script,
+        env_id=args.env_id,
+        encoder=encoder,
+        extra=policy_extra,
+    )
+    result.save(folder.trajectories)
+    summary = {
+        "algorithm": script,
+        "env_id": args.env_id,
+        "seed": args.seed,
+        "steps": args.total_timesteps,
+        "eval_return_mean": result.mean_return,
+        "eval_return_std": float(result.returns.std()),
+        **(summary_extra or {}),
+    }
+    write_summary(folder.summary, summary)
+    print(
+        f"{script} on {args.env_id}: final evaluation return {result.mean_return:.1f} "
+        f"+- {result.returns.std():.1f} over {args.eval_episodes} episodes{message}\n"
+        f"  logs:         tensorboard --logdir {folder.path}\n"
+        f"  plots:        terl plot learning {folder.path} --tag charts/episodic_return "
+        f"-o {folder.path / 'returns'}\n"
+        f"  policy:       {folder.model}\n"
+        f"  trajectories: {folder.trajectories}"
+    )
+    return summary
