@@ -156,6 +156,61 @@ def test_mass_scale_named_bodies():
         MassScale(env, 2.0, bodies="torso")
 
 
+def _rollout(env: gym.Env[Any, Any], steps: int = 10) -> np.ndarray:
+    env.reset(seed=0)
+    action = np.full(env.action_space.shape, 0.5, dtype=np.float32)
+    return np.stack([env.step(action)[0] for _ in range(steps)])
+
+
+def test_stacked_mass_scales_multiply_relative_to_the_original_over_any_number_of_resets():
+    env = make_env("dm_control/walker-walk-v0")
+    model = _model(env)
+    before = _snapshot(model)
+    torso = model.body("torso").id
+    stacked = MassScale(MassScale(env, 2.0), 2.0)
+    for seed in range(5):  # compounded 16x, 64x, ... on every reset before
+        stacked.reset(seed=seed)
+        assert model.body_mass[torso] == 4.0 * before["body_mass"][torso]
+        assert np.array_equal(model.body_mass[1:], 4.0 * before["body_mass"][1:])
+        assert np.array_equal(model.body_inertia[1:], 4.0 * before["body_inertia"][1:])
+    assert np.array_equal(stacked.original_masses, before["body_mass"])
+    stacked_model = _snapshot(model)
+    stacked_run = _rollout(stacked)
+    stacked.close()
+    _assert_same(before, _snapshot(model))
+
+    # The same model and the same physics as one wrapper of 4x.
+    single = MassScale(make_env("dm_control/walker-walk-v0"), 4.0)
+    _assert_same(stacked_model, _snapshot(_model(single)))
+    assert np.array_equal(stacked_run, _rollout(single))
+
+    # Restoring the outer wrapper leaves the inner one's scale.
+    inner = MassScale(make_env("HalfCheetah-v5"), 1.5)
+    masses = inner.original_masses
+    outer = MassScale(inner, 0.5)
+    assert np.array_equal(_model(outer).body_mass[1:], masses[1:] * 0.75)
+    outer.restore()
+    assert np.array_equal(_model(outer).body_mass[1:], masses[1:] * 1.5)
+
+
+def test_two_mass_scales_of_one_env_each_scale_the_original_masses():
+    env = make_env("dm_control/walker-walk-v0")
+    model = _model(env)
+    before = _snapshot(model)
+    first = MassScale(env, 2.0)
+    second = MassScale(env, 3.0)  # the first is not closed: it compounded to 6x before
+    assert np.array_equal(model.body_mass[1:], 3.0 * before["body_mass"][1:])
+    assert np.array_equal(second.original_masses, before["body_mass"])
+    for seed in range(3):
+        for wrapper, scale in ((first, 2.0), (second, 3.0)):
+            wrapper.reset(seed=seed)  # each writes the original masses times its own scale
+            assert np.array_equal(model.body_mass[1:], scale * before["body_mass"][1:])
+            assert np.array_equal(model.body_inertia[1:], scale * before["body_inertia"][1:])
+    second.restore()
+    first.restore()
+    _assert_same(before, _snapshot(model))
+
+
 @pytest.mark.parametrize(
     ("scale", "error"),
     [

@@ -15,7 +15,9 @@ draw the same numbers.
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -114,6 +116,83 @@ def _write_statistics(model: mujoco.MjModel, values: dict[str, Any]) -> None:
             setattr(model.stat, name, float(value))
 
 
+@dataclass
+class _UnscaledModel:
+    """What one MuJoCo model held before any :class:`MassScale` changed it.
+
+    Shared by every wrapper on the model (stacked or not), so that each one scales the model's
+    original masses, never masses another wrapper already scaled. Invariant: a field that is not
+    in ``originals`` still holds its original value.
+
+    Attributes:
+        statistics: ``model.stat``'s geometric and mass statistics before any scaling.
+        originals: Original values of every field a scaling changed.
+        written: ``(body_mass, body_inertia)`` as a wrapper last wrote them, ``None`` before;
+            values that differ from them were set by the task (new originals).
+        diffed: The factors (as bytes) whose changes to the model are all in ``originals``.
+    """
+
+    statistics: dict[str, Any]
+    originals: dict[str, np.ndarray] = field(default_factory=dict)
+    written: tuple[np.ndarray, np.ndarray] | None = None
+    diffed: set[bytes] = field(default_factory=set)
+
+    def original(self, model: mujoco.MjModel, name: str) -> np.ndarray:
+        """The original value of a model field."""
+        return self.originals[name] if name in self.originals else getattr(model, name)
+
+
+#: Per model (by identity; a rebuilt model starts fresh), its values before any scaling.
+_UNSCALED: weakref.WeakKeyDictionary[mujoco.MjModel, _UnscaledModel] = weakref.WeakKeyDictionary()
+
+
+def _unscaled(model: mujoco.MjModel) -> _UnscaledModel:
+    """The model's record; restarted when the task set the masses since a wrapper wrote them."""
+    record = _UNSCALED.get(model)
+    if record is not None and record.written is not None:
+        mass, inertia = record.written
+        if not (
+            np.array_equal(model.body_mass, mass) and np.array_equal(model.body_inertia, inertia)
+        ):
+            # The task reset or randomized the masses: its values (and the derived constants
+            # it left) are the new originals.
+            record = None
+    if record is None:
+        statistics = _read_statistics(model, _GEOMETRIC_STATISTICS + _MASS_STATISTICS)
+        record = _UNSCALED[model] = _UnscaledModel(statistics)
+    return record
+
+
+def _write_masses(model: mujoco.MjModel, data: mujoco.MjData, factors: np.ndarray) -> None:
+    """Make the model its original one with body ``i``'s mass and inertia times ``factors[i]``.
+
+    Starts from the original values every time, so the result depends on the factors only, not
+    on what was written before; all factors 1 restores the model bit for bit.
+    """
+    record = _unscaled(model)
+    for name, values in record.originals.items():
+        getattr(model, name)[...] = values
+    _write_statistics(model, record.statistics)
+    ids = np.flatnonzero(factors != 1.0)
+    if len(ids):
+        # The first time with these factors, find every field they change (copying the whole
+        # model, tens of MB with textures and meshes); later, the same fields change again.
+        key = factors.tobytes()
+        arrays = {} if key in record.diffed else _model_arrays(model)
+        before = {name: a.copy() for name, a in arrays.items() if name not in record.originals}
+        model.body_mass[ids] *= factors[ids]
+        model.body_inertia[ids] *= factors[ids, None]
+        # Recompute what MuJoCo derives from the masses; a scratch MjData keeps the env's state.
+        mujoco.mj_setConst(model, mujoco.MjData(model))
+        _write_statistics(model, {k: record.statistics[k] for k in _GEOMETRIC_STATISTICS})
+        for name, values in before.items():
+            if not np.array_equal(values, arrays[name], equal_nan=True):
+                record.originals[name] = values
+        record.diffed.add(key)
+    record.written = (model.body_mass.copy(), model.body_inertia.copy())
+    mujoco.mj_forward(model, data)
+
+
 class MassScale(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
     """Multiplies the mass and the inertia of the robot's bodies by ``scale``.
 
@@ -133,14 +212,22 @@ class MassScale(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs
 
     Supported environments: dm_control tasks through Shimmy (``dm_control/*`` ids; the physics of
     ``env.unwrapped._env.physics``), Gymnasium's MuJoCo envs and ``terl/H1Walk-v0``
-    (``env.unwrapped.model``). The masses are scaled at construction. After every ``reset`` the
-    wrapper checks the model: if dm_control rebuilt its physics, or the task itself reset or
-    randomized the masses, the current masses become the new originals and are scaled again
-    (then the first observation of that episode was computed before the re-scaling; dm_control's
-    suite tasks keep their model across resets, so their observations are always consistent).
+    (``env.unwrapped.model``).
 
-    :meth:`restore` (called by :meth:`close`) writes back the original values of every model
-    field the wrapper changed, bit for bit.
+    Scaling is always relative to the model's original masses, which are recorded once per model
+    and shared by every wrapper on it. Stacked wrappers multiply: ``MassScale(MassScale(env, 2),
+    2)`` makes the bodies 4 times as heavy as the original, however often it is reset. Wrappers
+    that do not wrap each other (two ``MassScale(env, ...)`` of one env) do not: each one writes
+    the original masses times its own scale when it is made and when it is reset. The masses are
+    written at construction and checked after every ``reset``: if dm_control rebuilt its
+    physics, or the task itself reset or randomized the masses, the model's current values become
+    the new originals and are scaled again (then the first observation of that episode was
+    computed before the re-scaling; dm_control's suite tasks keep their model across resets, so
+    their observations are always consistent).
+
+    :meth:`restore` (called by :meth:`close`) undoes this wrapper's scaling: the model gets the
+    masses of the wrappers it wraps, or, without any, the original values of every model field
+    the scaling changed, bit for bit.
 
     Args:
         env: A MuJoCo environment.
@@ -162,8 +249,12 @@ class MassScale(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs
         True
         >>> float(env.unwrapped.model.body_mass[0])  # the world body
         0.0
-        >>> env.restore()
-        >>> bool((env.unwrapped.model.body_mass == masses).all())
+        >>> stacked = MassScale(env, scale=2.0)
+        >>> _ = stacked.reset(seed=0)
+        >>> bool((stacked.unwrapped.model.body_mass[1:] == 3.0 * masses[1:]).all())
+        True
+        >>> stacked.close()  # restores both
+        >>> bool((base.unwrapped.model.body_mass == masses).all())
         True
     """
 
@@ -181,13 +272,9 @@ class MassScale(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs
             raise TypeError("bodies must be a sequence of body names, not a string")
         self._body_names = None if bodies is None else tuple(bodies)
         self._physics = _physics_accessor(env)
-        self._model: mujoco.MjModel | None = None
-        self._body_ids = np.zeros(0, dtype=np.int64)
-        self._base_mass = np.zeros(0)
-        self._base_inertia = np.zeros((0, 3))
-        self._originals: dict[str, np.ndarray] = {}
-        self._original_statistics: dict[str, Any] = {}
-        self._apply()
+        self._select_bodies(self._physics()[0])  # unknown names fail here, not at a reset
+        self._applied = True
+        self._write()
 
     # ----------------------------------------------------------------------------- properties
     @property
@@ -199,21 +286,18 @@ class MassScale(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs
     def scaled_bodies(self) -> tuple[str, ...]:
         """Names of the bodies whose mass and inertia are scaled."""
         model, _ = self._physics()
-        return tuple(model.body(int(i)).name for i in self._body_ids)
+        return tuple(model.body(int(i)).name for i in self._select_bodies(model))
 
     @property
     def original_masses(self) -> np.ndarray:
-        """A copy of ``body_mass`` before scaling (every body, world included)."""
+        """A copy of the model's ``body_mass`` before any scaling (every body, world included)."""
         model, _ = self._physics()
-        masses = np.array(model.body_mass, copy=True)
-        if self._model is not None:
-            masses[self._body_ids] = self._base_mass
-        return masses
+        return np.array(_unscaled(model).original(model, "body_mass"), copy=True)
 
     @property
     def applied(self) -> bool:
-        """Whether the model currently holds the scaled masses (False after :meth:`restore`)."""
-        return self._model is not None
+        """Whether this wrapper's scale is in force (False after :meth:`restore`)."""
+        return self._applied
 
     # ------------------------------------------------------------------------------- scaling
     def _select_bodies(self, model: mujoco.MjModel) -> np.ndarray:
@@ -232,70 +316,43 @@ class MassScale(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs
             ids.append(body_id)
         return np.unique(np.asarray(ids, dtype=np.int64))
 
-    def _expected_masses(self) -> np.ndarray:
-        return self._base_mass * self._scale
+    def _factors(self, model: mujoco.MjModel) -> np.ndarray:
+        """Per body, the product of the scales of this wrapper and of the applied ones it wraps."""
+        factors = np.ones(model.nbody)
+        env: gym.Env[Any, Any] = self
+        while isinstance(env, gym.Wrapper):
+            if isinstance(env, MassScale) and env._applied:
+                factors[env._select_bodies(model)] *= env._scale
+            env = env.env
+        return factors
 
-    def _apply(self) -> None:
-        """Take the model's current values as originals and write the scaled ones."""
+    def _write(self) -> None:
+        """Make the model hold this stack's masses, unless it does already."""
         model, data = self._physics()
-        ids = self._select_bodies(model)
-        arrays = _model_arrays(model)
-        before = {name: array.copy() for name, array in arrays.items()}
-        statistics = _read_statistics(model, _GEOMETRIC_STATISTICS + _MASS_STATISTICS)
-
-        self._body_ids = ids
-        self._base_mass = model.body_mass[ids].copy()
-        self._base_inertia = model.body_inertia[ids].copy()
-        model.body_mass[ids] = self._base_mass * self._scale
-        model.body_inertia[ids] = self._base_inertia * self._scale
-        # Recompute what MuJoCo derives from the masses; a scratch MjData keeps the env's state.
-        mujoco.mj_setConst(model, mujoco.MjData(model))
-        _write_statistics(model, {k: statistics[k] for k in _GEOMETRIC_STATISTICS})
-        self._originals = {
-            name: before[name]
-            for name, array in arrays.items()
-            if not np.array_equal(before[name], array, equal_nan=True)
-        }
-        self._original_statistics = statistics
-        self._model = model
-        mujoco.mj_forward(model, data)
+        record = _unscaled(model)
+        factors = self._factors(model)
+        mass = record.original(model, "body_mass") * factors
+        inertia = record.original(model, "body_inertia") * factors[:, None]
+        if not (
+            np.array_equal(model.body_mass, mass) and np.array_equal(model.body_inertia, inertia)
+        ):
+            _write_masses(model, data, factors)
 
     def restore(self) -> None:
-        """Write back the original masses, inertias and derived constants, exactly.
+        """Undo this wrapper's scaling (the wrappers it wraps keep theirs), exactly.
 
         Idempotent. After it, the wrapper no longer re-applies the scale on reset; :meth:`reapply`
         scales the model again.
         """
-        if self._model is None:
-            return
-        model, data = self._physics()
-        if model is self._model:
-            for name, values in self._originals.items():
-                getattr(model, name)[...] = values
-            _write_statistics(model, self._original_statistics)
-            mujoco.mj_forward(model, data)
-        # A model rebuilt since the last scaling was never scaled: nothing to undo in it.
-        self._model = None
-        self._originals = {}
+        if self._applied:
+            self._applied = False
+            self._write()
 
     def reapply(self) -> None:
         """Scale the model again after :meth:`restore` (no-op while the scale is applied)."""
-        if self._model is None:
-            self._apply()
-
-    def _check_applied(self) -> None:
-        if self._model is None:
-            return
-        model, _ = self._physics()
-        if model is not self._model:  # physics rebuilt: a fresh, unscaled model
-            self._model = None
-            self._originals = {}
-            self._apply()
-        elif not np.array_equal(model.body_mass[self._body_ids], self._expected_masses()):
-            # The task reset or randomized the masses: scale its values. The derived constants
-            # changed by the task belong to its new masses and are taken as the new originals.
-            self._model = None
-            self._apply()
+        if not self._applied:
+            self._applied = True
+            self._write()
 
     # ---------------------------------------------------------------------------- gym methods
     def reset(
@@ -303,11 +360,12 @@ class MassScale(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs
     ) -> tuple[Any, dict[str, Any]]:
         """Reset the inner env, then make sure its (possibly rebuilt) model is scaled."""
         obs, info = self.env.reset(seed=seed, options=options)
-        self._check_applied()
+        if self._applied:
+            self._write()
         return obs, info
 
     def close(self) -> None:
-        """Restore the original model, then close the inner env."""
+        """Restore the model, then close the inner env."""
         self.restore()
         super().close()
 
