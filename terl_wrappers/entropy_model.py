@@ -349,18 +349,32 @@ def trajectory_log_q(
 
     Returns:
         ``log q(a_t | z_t, z_{t+1}, a_{t-1})`` for each step that has a recorded next state
-        (all but the last of each episode), episodes concatenated; ``a_{-1}`` is zero.
+        (all but the last of each episode, so none of a one-step episode), episodes
+        concatenated; ``a_{-1}`` is zero.
+
+    Raises:
+        ValueError: If a length is negative or the lengths do not sum to ``N``.
+
+    Example:
+        >>> _ = torch.manual_seed(0)
+        >>> model = TrajectoryEntropyModel(EntropyModelConfig(obs_dim=3, action_dim=2))
+        >>> states, actions = np.zeros((6, 3)), np.zeros((6, 2))
+        >>> trajectory_log_q(model, states, actions, [1, 5]).shape  # 0 + 4 scorable steps
+        (4,)
     """
     device = next(model.parameters()).device
     obs, action, next_obs, prev = [], [], [], []
     start = 0
     for length in lengths:
+        if length < 0:
+            raise ValueError(f"episode lengths must be >= 0, got {length}")
         s = states[start : start + length]
         a = actions[start : start + length]
-        obs.append(s[:-1])
-        next_obs.append(s[1:])
-        action.append(a[:-1])
-        prev.append(np.concatenate([np.zeros_like(a[:1]), a[:-2]]))
+        scored = max(length - 1, 0)  # the steps with a next state
+        obs.append(s[:scored])
+        next_obs.append(s[1 : scored + 1])
+        action.append(a[:scored])
+        prev.append(np.concatenate([np.zeros_like(a[:1]), a[:-1]])[:scored])
         start += length
     if start != len(states):
         raise ValueError(f"episode lengths sum to {start}, but {len(states)} states were given")

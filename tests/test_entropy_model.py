@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from terl_wrappers import EntropyModelConfig, NumpyEntropyModel, TrajectoryEntropyModel
+from terl_wrappers.entropy_model import trajectory_log_q
 
 
 def make_model(obs_dim: int = 5, action_dim: int = 3, seed: int = 0) -> TrajectoryEntropyModel:
@@ -106,3 +107,29 @@ def test_config_rejects_bad_values(kwargs, match):
     base = {"obs_dim": 4, "action_dim": 2}
     with pytest.raises(ValueError, match=match):
         EntropyModelConfig(**{**base, **kwargs})
+
+
+def test_trajectory_log_q_scores_every_step_with_a_next_state_one_step_episodes_included():
+    torch.manual_seed(0)
+    model = TrajectoryEntropyModel(EntropyModelConfig(obs_dim=3, action_dim=2, hidden_dim=16))
+    rng = np.random.default_rng(0)
+    lengths = [1, 3, 1, 2]  # a one-step episode has no step with a next state
+    states = rng.normal(size=(sum(lengths), 3)).astype(np.float32)
+    actions = rng.uniform(-1, 1, size=(sum(lengths), 2)).astype(np.float32)
+
+    expected, start = [], 0
+    for length in lengths:
+        for t in range(length - 1):
+            i = start + t
+            prev = actions[i - 1] if t > 0 else np.zeros(2, np.float32)
+            row = [torch.as_tensor(x[None]) for x in (states[i], actions[i], states[i + 1], prev)]
+            with torch.no_grad():
+                expected.append(float(model.log_prob(*row)[0]))
+        start += length
+    log_q = trajectory_log_q(model, states, actions, lengths)
+    np.testing.assert_allclose(log_q, expected, rtol=1e-5, atol=1e-6)
+    assert trajectory_log_q(model, states[:1], actions[:1], [1]).shape == (0,)
+    with pytest.raises(ValueError, match="sum to 6"):
+        trajectory_log_q(model, states, actions, [1, 3, 2])
+    with pytest.raises(ValueError, match=">= 0"):
+        trajectory_log_q(model, states, actions, [7, -1])
