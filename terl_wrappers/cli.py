@@ -13,9 +13,12 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from terl_wrappers.experiments.state import SweepError
+
+if TYPE_CHECKING:
+    from terl_wrappers.analysis.runs import RunInfo
 
 #: Exit status for bad inputs (missing files, bad values), as argparse uses for bad arguments.
 EXIT_USAGE = 2
@@ -33,6 +36,32 @@ def _formatter(prog: str) -> argparse.HelpFormatter:
 def _count(rows: Sequence[Any]) -> str:
     runs = len({r.run for r in rows})
     return f"{len(rows)} episode{'s' * (len(rows) != 1)} of {runs} run{'s' * (runs != 1)}"
+
+
+class _SkippedRuns:
+    """Collects the runs a command skips (a file it cannot load), reporting each as it goes."""
+
+    def __init__(self, command: str) -> None:
+        self.command = command
+        self.names: list[str] = []
+
+    def __call__(self, run: RunInfo, err: Exception) -> None:
+        from tqdm import tqdm
+
+        self.names.append(run.run)
+        # Through tqdm, so that a progress bar on the terminal is not torn apart.
+        tqdm.write(f"terl {self.command}: skipped {run.run}: {err}", file=sys.stderr)
+
+    def exit_status(self) -> int:
+        """0, or 1 after a summary line if a run was skipped."""
+        if not self.names:
+            return 0
+        print(
+            f"terl {self.command}: {len(self.names)} run{'s' * (len(self.names) != 1)} "
+            f"skipped, their files could not be read (see above): {', '.join(self.names)}",
+            file=sys.stderr,
+        )
+        return 1
 
 
 def _add_evaluate(sub: argparse._SubParsersAction) -> None:
@@ -55,7 +84,11 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
             "perturbation is none (level 0.0), mass (level = mass scale), action_noise or\n"
             "obs_noise (level = sigma). Finished (run, perturbation, level) blocks are written\n"
             "as they complete: rerunning the same command after an interruption skips them.\n"
-            "Episode i of every block is reset with seed --seed + i."
+            "Episode i of every block is reset with seed --seed + i. The CSV's settings\n"
+            "(--seed, --max-episode-steps, --env-id, --stochastic) and a hash of each model.pt\n"
+            "are kept in <csv>.settings.json: a rerun with other settings is refused, and a run\n"
+            "trained again is evaluated again. A run whose model.pt cannot be read is reported\n"
+            "and skipped (exit status 1 at the end)."
         ),
         epilog=(
             "examples:\n"
@@ -124,6 +157,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         "obs_noise": args.obs_sigmas,
     }
     grids = {name: custom[name] or PAPER_GRIDS[name] for name in args.perturbations}
+    skipped = _SkippedRuns("evaluate")
     path = evaluate_robustness(
         args.runs,
         grids,
@@ -136,10 +170,11 @@ def _evaluate(args: argparse.Namespace) -> int:
         deterministic=not args.stochastic,
         progress=not args.no_progress,
         threads=args.torch_threads,
+        on_bad_run=skipped,
     )
     rows = read_results(path)
     print(f"{path}: {_count(rows)}")
-    return 0
+    return skipped.exit_status()
 
 
 def _add_compress(sub: argparse._SubParsersAction) -> None:
@@ -156,7 +191,9 @@ def _add_compress(sub: argparse._SubParsersAction) -> None:
             "decimals\n\n"
             "Trajectories come from each run's eval_trajectories.npz, or, with\n"
             "--rollout-episodes N, from N fresh episodes of its model.pt (the paper: 30).\n"
-            "Prints the sizes normalized per task by the largest method (lower = simpler)."
+            "Prints the sizes normalized per task by the largest method (lower = simpler).\n"
+            "The CSV is written anew each time. A run whose file cannot be read is reported\n"
+            "and left out (exit status 1 at the end)."
         ),
         epilog=(
             "examples:\n"
@@ -186,6 +223,7 @@ def _compress(args: argparse.Namespace) -> int:
     from terl_wrappers.analysis.compression import measure_compressibility, read_compression
     from terl_wrappers.analysis.tables import compression_table
 
+    skipped = _SkippedRuns("compress")
     path = measure_compressibility(
         args.runs,
         args.output,
@@ -194,11 +232,13 @@ def _compress(args: argparse.Namespace) -> int:
         rollout_episodes=args.rollout_episodes,
         seed=args.seed,
         max_episode_steps=args.max_episode_steps,
+        on_bad_run=skipped,
     )
     rows = read_compression(path)
     print(f"{path}: {_count(rows)}\n")
-    print(compression_table(rows))
-    return 0
+    if rows:
+        print(compression_table(rows))
+    return skipped.exit_status()
 
 
 def _add_plot(sub: argparse._SubParsersAction) -> None:

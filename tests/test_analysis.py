@@ -6,6 +6,7 @@ import csv
 import io
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -476,6 +477,136 @@ def test_evaluate_robustness_on_a_real_policy_and_resume(tmp_path, monkeypatch):
     for r in robustness.read_results(out):
         counts[r.perturbation] = counts.get(r.perturbation, 0) + 1
     assert counts == {"none": 3, "mass": 3, "action_noise": 2, "obs_noise": 2}
+
+
+def test_evaluate_robustness_refuses_a_csv_of_other_settings(tmp_path, monkeypatch):
+    _save_tiny_policy(tmp_path / "runs" / "cheetah-run__sac__seed1")
+    out = tmp_path / "robustness.csv"
+    grid = {"mass": [0.5]}
+    common = {"episodes": 1, "output": out, "progress": False}
+    robustness.evaluate_robustness(tmp_path / "runs", grid, max_episode_steps=5, **common)
+    text = out.read_text()
+    record = json.loads(robustness.settings_path(out).read_text())
+    assert record["settings"] == {
+        "seed": 0,
+        "max_episode_steps": 5,
+        "env_id": None,
+        "deterministic": True,
+    }
+    calls = []
+    original = robustness.evaluate
+
+    def counting(*args, **kwargs):
+        calls.append(kwargs["seed"])
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(robustness, "evaluate", counting)
+    # Each of these changes the numbers; the blocks were reused before, evaluating nothing.
+    for change, said in (
+        ({"max_episode_steps": 6}, "max_episode_steps 5 (now 6)"),
+        ({"max_episode_steps": 5, "seed": 1}, "seed 0 (now 1)"),
+        ({"max_episode_steps": 5, "deterministic": False}, "deterministic True (now False)"),
+        (
+            {"max_episode_steps": 5, "env_id": "dm_control/walker-walk-v0"},
+            "env_id None (now 'dm_control/walker-walk-v0')",
+        ),
+    ):
+        with pytest.raises(ValueError, match="other settings: " + re.escape(said)):
+            robustness.evaluate_robustness(tmp_path / "runs", grid, **change, **common)
+        assert out.read_text() == text and calls == []
+    robustness.evaluate_robustness(tmp_path / "runs", grid, max_episode_steps=5, **common)
+    assert calls == [] and out.read_text() == text  # the same settings: resumed, nothing to do
+
+    # Another CSV is no trouble; a CSV without its record (an older terl's) is refused.
+    robustness.evaluate_robustness(
+        tmp_path / "runs", grid, max_episode_steps=6, **{**common, "output": tmp_path / "other.csv"}
+    )
+    assert calls == [0, 0]
+    robustness.settings_path(out).unlink()
+    with pytest.raises(ValueError, match="not the record of the settings"):
+        robustness.evaluate_robustness(tmp_path / "runs", grid, max_episode_steps=5, **common)
+
+
+def test_evaluate_robustness_evaluates_a_run_trained_again(tmp_path):
+    folder = tmp_path / "runs" / "cheetah-run__sac__seed1"
+    _save_tiny_policy(folder, seed=1)
+    out = tmp_path / "robustness.csv"
+    kwargs = {"episodes": 1, "output": out, "max_episode_steps": 5, "progress": False}
+    robustness.evaluate_robustness(tmp_path / "runs", {"mass": [0.5]}, **kwargs)
+    old = robustness.read_results(out)
+    _save_tiny_policy(folder, seed=2)  # the run trained again: another model.pt
+    with pytest.warns(UserWarning, match="policy file of cheetah-run__sac__seed1 changed"):
+        robustness.evaluate_robustness(tmp_path / "runs", {"mass": [0.5]}, **kwargs)
+    new = robustness.read_results(out)
+    fresh = tmp_path / "fresh.csv"
+    robustness.evaluate_robustness(
+        tmp_path / "runs", {"mass": [0.5]}, **{**kwargs, "output": fresh}
+    )
+    assert new == robustness.read_results(fresh) and new != old
+
+
+def test_evaluate_robustness_skips_a_run_whose_policy_cannot_be_read(tmp_path):
+    _save_tiny_policy(tmp_path / "runs" / "cheetah-run__sac__seed1")
+    bad = _save_tiny_policy(tmp_path / "runs" / "cheetah-run__sac__seed2")
+    bad.write_bytes(bad.read_bytes()[:100])  # truncated
+    out = tmp_path / "robustness.csv"
+    kwargs = {"episodes": 1, "output": out, "max_episode_steps": 5, "progress": False}
+    with pytest.raises(ValueError, match=f"policy file {bad} cannot be read: it is truncated"):
+        robustness.evaluate_robustness(tmp_path / "runs", {"mass": [0.5]}, **kwargs)
+    skipped = []
+    robustness.evaluate_robustness(
+        tmp_path / "runs",
+        {"mass": [0.5]},
+        on_bad_run=lambda run, err: skipped.append((run.run, str(err))),
+        **kwargs,
+    )
+    assert [name for name, _ in skipped] == ["cheetah-run__sac__seed2"]
+    assert "weights_only" not in skipped[0][1] and str(bad) in skipped[0][1]
+    rows = robustness.read_results(out)
+    assert {r.run for r in rows} == {"cheetah-run__sac__seed1"} and len(rows) == 2
+
+
+def test_measure_compressibility_skips_a_run_whose_files_cannot_be_read(tmp_path):
+    _save_tiny_policy(tmp_path / "runs" / "cheetah-run__sac__seed1")
+    bad = _save_tiny_policy(tmp_path / "runs" / "cheetah-run__sac__seed2")
+    bad.write_bytes(b"")
+    skipped = []
+    path = compression.measure_compressibility(
+        tmp_path / "runs",
+        tmp_path / "c.csv",
+        rollout_episodes=1,
+        max_episode_steps=5,
+        on_bad_run=lambda run, err: skipped.append((run.run, str(err))),
+    )
+    assert skipped == [
+        ("cheetah-run__sac__seed2", f"policy file {bad} cannot be read: it is empty (0 bytes)")
+    ]
+    assert {r.run for r in compression.read_compression(path)} == {"cheetah-run__sac__seed1"}
+    with pytest.raises(ValueError, match="it is empty"):
+        compression.measure_compressibility(
+            tmp_path / "runs", tmp_path / "d.csv", rollout_episodes=1, max_episode_steps=5
+        )
+
+    # The runs' final evaluation episodes: one archive truncated.
+    for seed in (1, 2):
+        folder = tmp_path / "runs" / f"cheetah-run__sac__seed{seed}"
+        np.savez(
+            folder / "eval_trajectories.npz",
+            states=np.zeros((5, 17)),
+            actions=np.zeros((5, 6)),
+            lengths=np.array([5]),
+        )
+    npz = tmp_path / "runs" / "cheetah-run__sac__seed1" / "eval_trajectories.npz"
+    npz.write_bytes(npz.read_bytes()[:50])
+    skipped.clear()
+    path = compression.measure_compressibility(
+        tmp_path / "runs",
+        tmp_path / "e.csv",
+        on_bad_run=lambda run, err: skipped.append((run.run, str(err))),
+    )
+    assert [name for name, _ in skipped] == ["cheetah-run__sac__seed1"]
+    assert f"evaluation trajectories {npz} cannot be read" in skipped[0][1]
+    assert {r.run for r in compression.read_compression(path)} == {"cheetah-run__sac__seed2"}
 
 
 def test_evaluate_robustness_rejects_bad_inputs(tmp_path):

@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from PIL import Image
@@ -221,6 +222,87 @@ def test_video_gif_and_filmstrip(runs, tmp_path, capsys):
     with Image.open(folder / gifs[0]) as gif:  # 3 steps of 10 ms per frame: real time
         assert gif.n_frames == 3 and gif.info["duration"] == 30
     assert _non_empty(strip) and strip.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_evaluate_reruns_with_other_settings_are_refused_not_reported_done(runs, tmp_path, capsys):
+    out = tmp_path / "robustness.csv"
+    args = ["evaluate", str(runs / "cheetah-run__sac__seed1"), "-o", str(out), "--no-progress"]
+    args += ["--perturbations", "mass", "--mass-scales", "0.5", "--episodes", "1"]
+    assert main([*args, "--max-episode-steps", "8"]) == 0
+    text = out.read_text()
+    for change, said in (
+        (["--max-episode-steps", "9"], "max_episode_steps 8 (now 9)"),
+        (["--max-episode-steps", "8", "--seed", "3"], "seed 0 (now 3)"),
+        (["--max-episode-steps", "8", "--stochastic"], "deterministic True (now False)"),
+        (["--max-episode-steps", "8", "--env-id", CHEETAH], f"env_id None (now '{CHEETAH}')"),
+    ):
+        capsys.readouterr()
+        assert main([*args, *change]) == 2  # was 0, with the old rows
+        assert (
+            f"terl evaluate: error: {out} holds episodes evaluated with other settings: {said}"
+            in (capsys.readouterr().err)
+        )
+        assert out.read_text() == text
+    assert main([*args, "--max-episode-steps", "8"]) == 0
+
+
+def _copy_runs(runs: Path, to: Path) -> Path:
+    import shutil
+
+    shutil.copytree(runs, to)
+    return to
+
+
+def test_evaluate_and_compress_skip_a_run_they_cannot_read(runs, tmp_path, capsys):
+    runs = _copy_runs(runs, tmp_path / "runs")
+    truncated = runs / "cheetah-run__sac__seed2" / "model.pt"
+    truncated.write_bytes(truncated.read_bytes()[:200])
+    foreign = runs / "cheetah-run__sac_terl__seed1" / "model.pt"
+    torch.save({"array": np.zeros(3)}, foreign)  # a file of another program: numpy inside
+    out = tmp_path / "robustness.csv"
+    args = ["evaluate", str(runs), "-o", str(out), "--no-progress", "--episodes", "1"]
+    args += ["--perturbations", "mass", "--mass-scales", "0.5", "--max-episode-steps", "5"]
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert (
+        f"skipped cheetah-run__sac__seed2: policy file {truncated} cannot be read: it is truncated"
+        in err
+    )
+    assert (
+        f"skipped cheetah-run__sac_terl__seed1: policy file {foreign} cannot be read: it holds"
+        in err
+    )
+    assert (
+        "terl evaluate: 2 runs skipped, their files could not be read (see above): "
+        "cheetah-run__sac__seed2, cheetah-run__sac_terl__seed1"
+    ) in err
+    assert "weights_only" not in err and "Traceback" not in err
+    assert {r.run for r in read_results(out)} == {
+        "cheetah-run__sac__seed1",
+        "cheetah-run__sac_terl__seed2",
+    }
+
+    csv = tmp_path / "compression.csv"
+    assert (
+        main(
+            [
+                "compress",
+                str(runs),
+                "-o",
+                str(csv),
+                "--rollout-episodes",
+                "1",
+                "--max-episode-steps",
+                "5",
+            ]
+        )
+        == 1
+    )
+    err = capsys.readouterr().err
+    assert f"skipped cheetah-run__sac__seed2: policy file {truncated} cannot be read" in err
+    assert "terl compress: 2 runs skipped" in err and "weights_only" not in err
+    assert len({r.run for r in read_compression(csv)}) == 2
+    assert main(["compress", str(runs), "-o", str(csv)]) == 0  # the npz files are fine
 
 
 def test_errors_for_missing_inputs(runs, tmp_path, capsys):

@@ -29,18 +29,25 @@ import io
 import os
 import zlib
 from collections import defaultdict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import lz4.frame
 import numpy as np
 
-from terl_wrappers.analysis.runs import POLICY_FILE, TRAJECTORIES_FILE, find_runs, torch_threads
+from terl_wrappers.analysis.runs import (
+    POLICY_FILE,
+    TRAJECTORIES_FILE,
+    RunInfo,
+    find_runs,
+    torch_threads,
+)
 from terl_wrappers.analysis.stats import CONFIDENCE, average_ci, mean_ci
 from terl_wrappers.envs import make_env
-from terl_wrappers.io import atomic_write_text
-from terl_wrappers.rl.common import ActionScaler, evaluate, load_policy
+from terl_wrappers.io import atomic_write_text, unreadable
+from terl_wrappers.rl.common import ActionScaler, Policy, evaluate, load_policy
 
 #: The paper's rounding (decimals) and compressor.
 PAPER_DECIMALS = 1
@@ -188,10 +195,28 @@ class CompressionResult:
         )
 
 
+def _read_trajectories(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """States, actions and lengths of a run's ``eval_trajectories.npz``.
+
+    Raises:
+        UnreadableFileError: If the file is not such an archive (corrupt, truncated, foreign).
+    """
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return data["states"], data["actions"], data["lengths"]
+    except MemoryError:
+        raise
+    except Exception as err:  # numpy and zipfile raise many kinds; each means the same here
+        raise unreadable(path, "evaluation trajectories", f"{type(err).__name__}: {err}") from None
+
+
 def _rollout(
-    policy_path: Path, episodes: int, seed: int, max_episode_steps: int | None
+    policy: Policy,
+    meta: Mapping[str, Any],
+    episodes: int,
+    seed: int,
+    max_episode_steps: int | None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    policy, meta = load_policy(policy_path)
     kwargs = {"max_episode_steps": max_episode_steps} if max_episode_steps else {}
     env = make_env(meta["env_id"], record_statistics=False, **kwargs)
     try:
@@ -211,6 +236,7 @@ def measure_compressibility(
     rollout_episodes: int | None = None,
     seed: int = 0,
     max_episode_steps: int | None = None,
+    on_bad_run: Callable[[RunInfo, Exception], None] | None = None,
 ) -> Path:
     """Compress every episode of every run and write one CSV row per episode.
 
@@ -224,13 +250,17 @@ def measure_compressibility(
             reset seeds ``seed, seed + 1, ...``).
         seed: Reset seed of the first rolled-out episode.
         max_episode_steps: Override the task's episode length of rollouts.
+        on_bad_run: Called with a run whose file (``eval_trajectories.npz``, or ``model.pt``
+            for rollouts) cannot be loaded and the error; that run is then left out of the CSV
+            and the others are measured. ``None``: the error is raised.
 
     Returns:
         The CSV's path.
 
     Raises:
         FileNotFoundError: If a path does not exist or holds no run with the needed file.
-        ValueError: For an unknown algorithm or a bad count.
+        ValueError: For an unknown algorithm or a bad count; a run's file that cannot be
+            loaded, without ``on_bad_run``.
     """
     _check_algorithm(algorithm)
     if rollout_episodes is not None and rollout_episodes < 1:
@@ -238,12 +268,19 @@ def measure_compressibility(
     found = find_runs(runs, needs=TRAJECTORIES_FILE if rollout_episodes is None else POLICY_FILE)
     rows: list[CompressionResult] = []
     for run in found:
-        if rollout_episodes is None:
-            with np.load(run.trajectories_path) as data:
-                states, actions, lengths = data["states"], data["actions"], data["lengths"]
-        else:
+        try:
+            if rollout_episodes is None:
+                states, actions, lengths = _read_trajectories(run.trajectories_path)
+            else:
+                policy, meta = load_policy(run.policy_path)
+        except Exception as err:  # whatever is wrong with the file, the run cannot be done
+            if on_bad_run is None:
+                raise
+            on_bad_run(run, err)
+            continue
+        if rollout_episodes is not None:
             states, actions, lengths = _rollout(
-                run.policy_path, rollout_episodes, seed, max_episode_steps
+                policy, meta, rollout_episodes, seed, max_episode_steps
             )
         for episode, trajectory in enumerate(split_episodes(states, actions, lengths)):
             raw, compressed = compressed_size(trajectory, algorithm, decimals)

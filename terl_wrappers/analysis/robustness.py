@@ -18,19 +18,26 @@ Resuming: each finished (run, perturbation, level) block is appended to the CSV 
 flushed and synced to disk; an interrupted evaluation loses at most the block it was running. A
 rerun with the same output reads the CSV, drops a torn last line, skips every block it asks for
 that already has its episodes, evaluates again a block with fewer episodes than asked for (e.g.
-``episodes`` raised from 5 to 30), and leaves blocks it does not ask for alone. The CSV does not
-record the evaluation seed: resume with the same ``seed``.
+``episodes`` raised from 5 to 30), and leaves blocks it does not ask for alone.
+
+Beside the CSV, ``<csv>.settings.json`` records what its numbers depend on beyond the block:
+the evaluation settings (``seed``, ``max_episode_steps``, ``env_id``, ``deterministic``) and a
+SHA-256 of each run's policy file. A rerun with other settings is refused (one CSV holds one
+protocol: write to another one); a run whose policy file changed since its rows were written
+(trained again) loses its rows and is evaluated again.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
+import json
 import math
 import os
 import warnings
 from collections import defaultdict
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +51,7 @@ from terl_wrappers.analysis.runs import POLICY_FILE, RunInfo, find_runs, task_na
 from terl_wrappers.analysis.stats import CONFIDENCE, average_ci
 from terl_wrappers.envs import make_env
 from terl_wrappers.io import atomic_write_text
-from terl_wrappers.rl.common import ActionScaler, evaluate, load_policy
+from terl_wrappers.rl.common import ActionScaler, Policy, evaluate, load_policy
 from terl_wrappers.wrappers.perturbations import ActionNoise, MassScale, ObservationNoise
 
 MASS_SCALES: tuple[float, ...] = (0.5, 0.75, 1.25, 1.5)
@@ -239,26 +246,101 @@ def _append(path: Path, rows: Sequence[EpisodeResult]) -> None:
         os.fsync(f.fileno())
 
 
-def _finished_blocks(
-    path: Path, wanted: set[tuple[str, str, float]], episodes: int
-) -> set[tuple[str, str, float]]:
-    """The wanted blocks already complete in ``path``.
+def settings_path(path: str | os.PathLike[str]) -> Path:
+    """The record of a robustness CSV's settings and policies: ``<csv>.settings.json``."""
+    path = Path(path)
+    return path.with_name(path.name + ".settings.json")
 
-    Rewrites the file without a torn last line and without the rows of wanted blocks that have
-    fewer than ``episodes`` episodes (they are evaluated again); other blocks are kept as they are.
+
+def _fingerprint(policy: Path) -> str:
+    """SHA-256 of a policy file: a run trained again has another one."""
+    digest = hashlib.sha256()
+    with policy.open("rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _read_record(path: Path, csv_path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise ValueError(
+            f"{csv_path} holds results, but not the record of the settings they were evaluated "
+            f"with ({path} is missing; an older terl wrote the CSV, or the record was deleted): "
+            "write to another CSV, or delete this one to evaluate again"
+        )
+    try:
+        record = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path} is not a robustness settings record: {err}") from err
+    if not isinstance(record, dict) or record.get("version") != 1:
+        raise ValueError(f"{path} is not a robustness settings record (version 1)")
+    return record
+
+
+def _check_settings(csv_path: Path, recorded: Mapping[str, Any], now: Mapping[str, Any]) -> None:
+    """Refuse to add episodes evaluated with other settings than the CSV's to it."""
+    differ = [
+        f"{name} {recorded.get(name)!r} (now {value!r})"
+        for name, value in now.items()
+        if recorded.get(name) != value
+    ]
+    if differ:
+        raise ValueError(
+            f"{csv_path} holds episodes evaluated with other settings: "
+            + ", ".join(differ)
+            + "; its rows would mix with the new ones. Write to another CSV, or delete it (and "
+            f"{settings_path(csv_path).name}) to evaluate again"
+        )
+
+
+def _finished_blocks(
+    path: Path,
+    wanted: set[tuple[str, str, float]],
+    episodes: int,
+    settings: Mapping[str, Any],
+    policies: Mapping[str, str],
+) -> set[tuple[str, str, float]]:
+    """The wanted blocks already complete in ``path``, evaluated with ``settings``.
+
+    Rewrites the file without a torn last line, without the rows of wanted blocks that have
+    fewer than ``episodes`` episodes and without the rows of runs whose policy file is not the
+    one they were evaluated with (``policies``: run -> fingerprint); they are evaluated again.
+    Other blocks are kept as they are. Then records the settings and fingerprints.
+
+    Raises:
+        ValueError: If the CSV has rows evaluated with other settings, or no record of them.
     """
-    if not path.exists() or path.stat().st_size == 0:
-        _write_all(path, [])
-        return set()
-    rows, torn = _read(path)
+    record_path = settings_path(path)
+    rows: list[EpisodeResult] = []
+    torn = False
+    known: dict[str, str] = {}
+    if path.exists() and path.stat().st_size > 0:
+        rows, torn = _read(path)
+    if rows:
+        record = _read_record(record_path, path)
+        _check_settings(path, record["settings"], settings)
+        known = dict(record["policies"])
+    changed = sorted(
+        {r.run for r in rows if r.run in policies and known.get(r.run) != policies[r.run]}
+    )
+    if changed:
+        warnings.warn(
+            f"{path}: the policy file of {', '.join(changed)} changed since its rows were "
+            "written; evaluating again",
+            stacklevel=3,
+        )
     episodes_of: dict[tuple[str, str, float], set[int]] = defaultdict(set)
     for r in rows:
-        episodes_of[_block_key(r)].add(r.episode)
+        if r.run not in changed:
+            episodes_of[_block_key(r)].add(r.episode)
     needed = set(range(episodes))
     finished = {key for key in wanted if needed <= episodes_of.get(key, set())}
     stale = {key for key in wanted if key in episodes_of and key not in finished}
-    if torn or stale:
-        _write_all(path, [r for r in rows if _block_key(r) not in stale])
+    if not rows or torn or stale or changed:
+        _write_all(path, [r for r in rows if r.run not in changed and _block_key(r) not in stale])
+    # After the rows: a crash in between leaves old fingerprints, and the runs evaluated again.
+    record = {"version": 1, "settings": dict(settings), "policies": {**known, **policies}}
+    atomic_write_text(record_path, json.dumps(record, indent=1, sort_keys=True) + "\n")
     return finished
 
 
@@ -276,6 +358,7 @@ def evaluate_robustness(
     deterministic: bool = True,
     progress: bool = True,
     threads: int | None = 1,
+    on_bad_run: Callable[[RunInfo, Exception], None] | None = None,
 ) -> Path:
     """Evaluate trained policies under perturbations, appending one CSV row per episode.
 
@@ -297,14 +380,18 @@ def evaluate_robustness(
         threads: Torch CPU threads while evaluating, restored after; one is fastest for
             inference on one observation at a time (see
             :func:`~terl_wrappers.analysis.runs.torch_threads`). ``None`` keeps torch's setting.
+        on_bad_run: Called with a run whose policy file cannot be loaded (corrupt, empty,
+            truncated, foreign) and the error; that run is then skipped and the others are
+            evaluated. ``None``: the error is raised.
 
     Returns:
         The CSV's path.
 
     Raises:
         FileNotFoundError: If a policy path does not exist or holds no ``model.pt``.
-        ValueError: For bad perturbations or counts, duplicate run names, or an existing CSV
-            with other columns.
+        ValueError: For bad perturbations or counts, duplicate run names, an existing CSV with
+            other columns, or one with rows evaluated with other settings (see the module's
+            docstring); a policy file that cannot be loaded, without ``on_bad_run``.
     """
     grids = resolve_perturbations(perturbations)
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
@@ -317,7 +404,14 @@ def evaluate_robustness(
     blocks: list[tuple[str, float]] = [(BASELINE, BASELINE_LEVEL)] if baseline else []
     blocks += [(name, level) for name, levels in grids.items() for level in levels]
     wanted = {(run.run, name, _level_key(level)) for run in runs for name, level in blocks}
-    finished = _finished_blocks(path, wanted, episodes)
+    settings = {
+        "seed": seed,
+        "max_episode_steps": max_episode_steps,
+        "env_id": env_id,
+        "deterministic": deterministic,
+    }
+    policies = {run.run: _fingerprint(run.policy_path) for run in runs}
+    finished = _finished_blocks(path, wanted, episodes, settings, policies)
     todo = {
         run.run: [b for b in blocks if (run.run, b[0], _level_key(b[1])) not in finished]
         for run in runs
@@ -328,23 +422,37 @@ def evaluate_robustness(
         tqdm(total=total, disable=not progress, desc="robustness", unit="ep") as bar,
     ):
         for run in runs:
-            if todo[run.run]:
-                _evaluate_run(
-                    run,
-                    todo[run.run],
-                    episodes=episodes,
-                    path=path,
-                    seed=seed,
-                    max_episode_steps=max_episode_steps,
-                    env_id=env_id,
-                    deterministic=deterministic,
-                    bar=bar,
-                )
+            if not todo[run.run]:
+                continue
+            try:
+                policy, meta = load_policy(run.policy_path)
+            except Exception as err:  # whatever is wrong with the file, the run cannot be done
+                if on_bad_run is None:
+                    raise
+                bar.total -= episodes * len(todo[run.run])
+                bar.refresh()
+                on_bad_run(run, err)
+                continue
+            _evaluate_run(
+                run,
+                policy,
+                meta,
+                todo[run.run],
+                episodes=episodes,
+                path=path,
+                seed=seed,
+                max_episode_steps=max_episode_steps,
+                env_id=env_id,
+                deterministic=deterministic,
+                bar=bar,
+            )
     return path
 
 
 def _evaluate_run(
     run: RunInfo,
+    policy: Policy,
+    meta: Mapping[str, Any],
     blocks: Sequence[tuple[str, float]],
     *,
     episodes: int,
@@ -355,7 +463,6 @@ def _evaluate_run(
     deterministic: bool,
     bar: tqdm,
 ) -> None:
-    policy, meta = load_policy(run.policy_path)
     task_id = env_id or meta["env_id"]
     task = run.task if env_id is None else task_name(env_id)
     kwargs = {"max_episode_steps": max_episode_steps} if max_episode_steps else {}

@@ -19,6 +19,8 @@ from typing import Any
 
 import torch
 
+from terl_wrappers.io import UnreadableFileError, load_torch_file
+
 #: File names inside a run folder.
 POLICY_FILE = "model.pt"
 TRAJECTORIES_FILE = "eval_trajectories.npz"
@@ -142,7 +144,10 @@ class RunInfo:
             meta.update(json.loads(summary.read_text()))
         policy_path = policy if policy is not None else folder / POLICY_FILE
         if ("algorithm" not in meta or "env_id" not in meta) and policy_path.is_file():
-            state = torch.load(policy_path, map_location="cpu", weights_only=True)
+            try:
+                state = load_torch_file(policy_path, what="policy file")
+            except UnreadableFileError:
+                state = None  # the folder's name may tell; whoever loads the policy reports it
             if isinstance(state, dict):
                 meta.setdefault("algorithm", state.get("algorithm"))
                 meta.setdefault("env_id", state.get("env_id"))
