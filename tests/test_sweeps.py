@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -192,6 +193,39 @@ def test_bad_sweep_files_are_refused(change, message):
     data = {"name": "x", "methods": ["sac"], "tasks": ["dm_control/walker-walk-v0"], "seeds": 1}
     with pytest.raises(ValueError, match=message):
         parse_sweep({**data, **change})
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ("seeds = [1, -2]", "seeds = [1, -2]: seeds must be >= 0, got [-2]"),
+        (
+            "seeds = [1]\n[[override]]\nseeds = [-1]\nargs = { alpha = 1 }",
+            "override]] #1.seeds = [-1]: seeds must be >= 0",
+        ),
+        ("seeds = [1]\n[evaluation]\nseed = -1", "[evaluation] seed must be an integer >= 0"),
+        ("seeds = [1]\n[compression]\nseed = -5", "[compression] seed must be an integer >= 0"),
+        (
+            "seeds = [1]\n[args]\ntotal_timesteps = 100\ntotal-timesteps = 200",
+            "[args]: --total-timesteps is given twice, as 'total_timesteps' and "
+            "'total-timesteps'; keep one",
+        ),
+        (
+            'seeds = [1]\n[[override]]\nargs = { eval-every = 5, "--eval_every" = 6 }',
+            "--eval-every is given twice, as 'eval-every' and '--eval_every'",
+        ),
+    ],
+    ids=["seeds", "override-seeds", "evaluation-seed", "compression-seed", "args", "override"],
+)
+def test_sweep_files_with_negative_seeds_or_a_flag_spelled_twice_are_refused(
+    tmp_path, table, message
+):
+    path = tmp_path / "bad.toml"
+    head = 'name = "x"\nmethods = ["sac"]\ntasks = ["dm_control/walker-walk-v0"]\n'
+    path.write_text(head + table + "\n")
+    with pytest.raises(ValueError, match=re.escape(message)):
+        load_sweep(path)
+    assert main(["sweep", "status", str(path)]) == 2
 
 
 def test_shipped_sweep_files_parse():
@@ -458,6 +492,47 @@ def test_failed_runs_are_recorded_and_retried_a_bounded_number_of_times(tmp_path
     state = SweepState.load(spec.state_path)
     assert len(state.job("runs", "cheetah-run__broken__seed1")["attempts"]) == 5
     assert state.job("runs", "cheetah-run__flaky__seed1")["status"] == "done"
+
+
+def test_an_unreadable_checkpoint_fails_at_once_and_usage_errors_read_as_text(tmp_path, capsys):
+    extra = """
+        [[override]]
+        seeds = [2]
+        args = { bogus-flag = 3 }
+    """
+    path = tiny_sweep(tmp_path, methods=("sac",), seeds=(1, 2), extra=textwrap.dedent(extra))
+    path.write_text(path.read_text().replace("max_attempts = 2", "max_attempts = 3"))
+    spec = load_sweep(path)
+    damaged, usage = (run.name for run in spec.runs())
+    checkpoint = spec.runs_dir / damaged / "checkpoint.pt"
+    checkpoint.parent.mkdir(parents=True)
+    checkpoint.write_bytes(b"PK\x03\x04" + bytes(200))  # the start of a torch file, cut off
+    result = run_sweep(spec, LocalBackend(2), progress=False)
+    assert sorted(result.failed) == [damaged, usage]
+    state = SweepState.load(spec.state_path)
+
+    # The same checkpoint would fail every attempt (3 before): one, then the reason.
+    record = state.job("runs", damaged)
+    assert [(a["resumed"], a["returncode"]) for a in record["attempts"]] == [(True, 1)]
+    reason = record["attempts"][0]["error"].splitlines()[-1]
+    assert reason.startswith(
+        f"[terl sweep] run checkpoint {checkpoint.resolve()} cannot be read: it is truncated"
+    )
+    assert reason.endswith(
+        f"Delete {checkpoint.parent.resolve()} to train the run from "
+        "scratch, or put a readable checkpoint back and run with --retry-failed"
+    )
+    assert "weights_only" not in record["attempts"][0]["error"]
+    assert checkpoint.read_bytes() == b"PK\x03\x04" + bytes(200)  # kept for whoever looks
+
+    # tyro's usage error, drawn in a box, is kept (and shown) as its text.
+    error = state.job("runs", usage)["attempts"][0]["error"]
+    assert error.splitlines()[-1] == "Unrecognized options: --bogus-flag, 3"
+    assert not {"╭", "│", "╰"} & set(error)
+    assert main(["sweep", "status", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert f"{damaged}: failed, 1 failed attempt(s): {reason}" in out
+    assert f"{usage}: failed, 1 failed attempt(s): Unrecognized options: --bogus-flag, 3" in out
 
 
 def test_local_backend_pins_each_job_to_its_own_cores(tmp_path):

@@ -37,6 +37,8 @@ from typing import Any
 
 #: Lines of a failed job's log kept as its error in the state file.
 ERROR_LINES = 25
+#: Bytes at the end of a failed job's output read for its error (a traceback or usage box).
+_ERROR_BYTES = 64 * 1024
 #: Environment variables passed on to every job when the driver has them set.
 FORWARDED_ENV: tuple[str, ...] = ("MUJOCO_GL", "MENAGERIE_ROOT")
 _PR_SET_PDEATHSIG = 1
@@ -142,11 +144,66 @@ class Outcome:
         return self.returncode == 0
 
 
+def _unbox(top: str, inside: list[str]) -> list[str]:
+    """A box's lines as plain ones: its other sections first, then ``title: message``."""
+    title = top.strip("╭╮─ ")
+    sections: list[list[str]] = [[]]
+    for line in inside:
+        content = line.strip().strip("│").strip()
+        if content and set(content) <= {"─"}:  # a rule between sections
+            sections.append([])
+        elif content:
+            sections[-1].append(content)
+    texts = [" ".join(section) for section in sections if section]
+    if not texts:
+        return [title] if title else []
+    message = texts[0]
+    if title and not message.startswith(title):
+        message = f"{title}: {message}"
+    return [*texts[1:], message]
+
+
+def readable_error(text: str) -> str:
+    r"""A job's output with every box drawn around a message (tyro's usage errors) as plain text.
+
+    Each box becomes its sections (help, hints) as one line each, then its title and message,
+    last, where ``terl sweep status`` and the driver look; wrapped lines are joined.
+
+    Example:
+        >>> print(readable_error(
+        ...     "starting\n"
+        ...     "╭─ Unrecognized options ───────────────╮\n"
+        ...     "│ Unrecognized options: --bogus-flag,  │\n"
+        ...     "│ 3                                    │\n"
+        ...     "│ ──────────────────────────────────── │\n"
+        ...     "│ For full helptext, run sac.py --help │\n"
+        ...     "╰──────────────────────────────────────╯"
+        ... ))
+        starting
+        For full helptext, run sac.py --help
+        Unrecognized options: --bogus-flag, 3
+    """
+    lines = text.splitlines()
+    out: list[str] = []
+    i = 0
+    while i < len(lines):
+        if lines[i].lstrip().startswith("╭"):
+            end = next((j for j in range(i + 1, len(lines)) if lines[j].lstrip()[:1] != "│"), None)
+            if end is not None and lines[end].lstrip().startswith("╰"):
+                out += _unbox(lines[i].strip(), lines[i + 1 : end])
+                i = end + 1
+                continue
+        out.append(lines[i])
+        i += 1
+    return "\n".join(out)
+
+
 def _tail(path: Path, start: int, lines: int = ERROR_LINES) -> str:
+    """The last lines a job wrote to its log since ``start``, readable (see above)."""
     with path.open("rb") as f:
-        f.seek(start)
+        f.seek(max(start, f.seek(0, os.SEEK_END) - _ERROR_BYTES))
         text = f.read().decode(errors="replace")
-    return "\n".join(text.rstrip().splitlines()[-lines:])
+    return "\n".join(readable_error(text).rstrip().splitlines()[-lines:])
 
 
 def _child_setup(cores: Sequence[int] | None) -> None:

@@ -9,7 +9,12 @@
 
 A job that fails is started again (resuming from its last checkpoint) until it has failed
 ``max_attempts`` times; a usage error (exit status 2: a flag the script does not know) is not
-retried. Every attempt, with the last lines of its output, is in the state file
+retried, and neither is a run whose resumed attempt failed on a checkpoint that cannot be read
+(corrupt, truncated, foreign): every attempt would fail the same way. Such a run fails at once
+with that reason, and its folder is kept as it is: the project writes checkpoints atomically, so
+an unreadable one was damaged or replaced from outside, and the hours of training it holds may
+still be recovered (another torch version, a backup); deleting the run's folder trains it from
+scratch. Every attempt, with the last lines of its output, is in the state file
 (:mod:`terl_wrappers.experiments.state`); a failed run stays in the grid as ``failed`` until a
 later ``run_sweep(..., retry_failed=True)`` gives it new attempts.
 """
@@ -32,6 +37,7 @@ from tqdm import tqdm
 from terl_wrappers.experiments.backends import FORWARDED_ENV, Job, Outcome, find_scripts_dir
 from terl_wrappers.experiments.spec import RunSpec, SweepSpec
 from terl_wrappers.experiments.state import SweepState, driver_lock
+from terl_wrappers.io import UnreadableFileError, load_torch_file
 
 #: Exit status of a command-line usage error (argparse and tyro); not worth retrying.
 USAGE_ERROR = 2
@@ -63,12 +69,15 @@ class JobPlan:
         is_done: Before the sweep starts it: whether it is finished already.
         prepare: Before each attempt: the attempt's job and whether it resumes.
         produced: After an attempt that exited with status 0: whether its results are there.
+        hopeless: After a failed attempt, given whether it resumed: why no retry can succeed,
+            or ``None``.
     """
 
     job: Job
     is_done: Callable[[], bool]
     prepare: Callable[[], tuple[Job, bool]]
     produced: Callable[[], bool] | None = None
+    hopeless: Callable[[bool], str | None] | None = None
 
     def succeeded(self) -> bool:
         return (self.produced or self.is_done)()
@@ -129,7 +138,21 @@ def run_job_plan(spec: SweepSpec, run: RunSpec, scripts_dir: Path) -> JobPlan:
             shutil.rmtree(folder)
         return job(resume), resume
 
-    return JobPlan(job(False), lambda: (folder / SUMMARY).is_file(), prepare)
+    def hopeless(resumed: bool) -> str | None:
+        if not resumed:
+            return None
+        try:
+            load_torch_file(folder / CHECKPOINT, what="run checkpoint")
+        except FileNotFoundError:
+            return None  # gone: the next attempt starts afresh
+        except UnreadableFileError as err:
+            return (
+                f"{err}; no attempt can resume from it. Delete {folder} to train the run "
+                "from scratch, or put a readable checkpoint back and run with --retry-failed"
+            )
+        return None
+
+    return JobPlan(job(False), lambda: (folder / SUMMARY).is_file(), prepare, hopeless=hopeless)
 
 
 def run_jobs(
@@ -161,7 +184,7 @@ def run_jobs(
             if state.status(section, name) == "failed":
                 state.reset(section, name)
             todo.append(plan)
-    in_flight: dict[Future[Outcome], JobPlan] = {}
+    in_flight: dict[Future[Outcome], tuple[JobPlan, bool]] = {}
     bar = tqdm(total=len(todo), desc=desc, unit="job", disable=not progress, dynamic_ncols=True)
     try:
         while todo or in_flight:
@@ -169,10 +192,10 @@ def run_jobs(
                 plan = todo.popleft()
                 job, resumed = plan.prepare()
                 state.start(job.section, job.name, job.command(), resumed=resumed)
-                in_flight[backend.submit(job)] = plan
+                in_flight[backend.submit(job)] = plan, resumed
             finished, _ = wait(in_flight, return_when=FIRST_COMPLETED)
             for future in finished:
-                plan = in_flight.pop(future)
+                plan, resumed = in_flight.pop(future)
                 section, name = plan.job.section, plan.job.name
                 try:
                     outcome = future.result()
@@ -187,7 +210,11 @@ def run_jobs(
                 if outcome.ok:
                     error = f"exited with status 0 but is not finished\n{error}".rstrip()
                 usage = outcome.returncode == USAGE_ERROR
-                final = usage or state.failures(section, name) + 1 >= max_attempts
+                reason = plan.hopeless(resumed) if plan.hopeless is not None else None
+                if reason is not None:
+                    error = f"{error}\n[terl sweep] {reason}".lstrip()
+                hopeless = reason is not None
+                final = usage or hopeless or state.failures(section, name) + 1 >= max_attempts
                 state.finish(
                     section,
                     name,
@@ -209,7 +236,7 @@ def run_jobs(
                     todo.append(plan)
     except BaseException:
         backend.stop()
-        for plan in in_flight.values():
+        for plan, _ in in_flight.values():
             state.finish(plan.job.section, plan.job.name, "interrupted", error="sweep stopped")
         raise
     finally:

@@ -36,9 +36,10 @@ A sweep file is TOML (read with the standard library's :mod:`tomllib`)::
     exclude_tasks = ["terl/H1Walk-v0"]
 
 Flag values become command-line tokens: ``true`` -> ``--flag``, ``false`` -> ``--no-flag``,
-lists -> several values. The sweep sets ``--env-id``, ``--seed``, ``--output-dir``,
-``--run-name`` and ``--resume`` itself, and ``--torch-threads`` (to ``resources.cpus``) unless
-``[args]`` sets it.
+lists -> several values. A flag's name may be written with dashes or underscores, but only once
+per table (``total_timesteps`` and ``total-timesteps`` together are refused). Seeds are >= 0.
+The sweep sets ``--env-id``, ``--seed``, ``--output-dir``, ``--run-name`` and ``--resume``
+itself, and ``--torch-threads`` (to ``resources.cpus``) unless ``[args]`` sets it.
 """
 
 from __future__ import annotations
@@ -109,9 +110,19 @@ def _seeds(value: Any, where: str) -> tuple[int, ...]:
         or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
     ):
         raise ValueError(f"{where} must be a count or a non-empty list of ints, got {value!r}")
+    negative = [v for v in value if v < 0]
+    if negative:
+        raise ValueError(f"{where} = {value}: seeds must be >= 0, got {negative}")
     if len(set(value)) != len(value):
         raise ValueError(f"{where} lists a seed twice: {value}")
     return tuple(value)
+
+
+def _reset_seed(table: Mapping[str, Any], where: str) -> int:
+    seed = table.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"{where} seed must be an integer >= 0, got {seed!r}")
+    return seed
 
 
 def _positive_int(value: Any, where: str) -> int:
@@ -138,8 +149,14 @@ def _flags(table: Any, where: str) -> dict[str, Any]:
     if not isinstance(table, Mapping):
         raise ValueError(f"{where} must be a table of flag = value, got {table!r}")
     flags: dict[str, Any] = {}
+    spelled: dict[str, str] = {}
     for key, value in table.items():
         name = flag_name(key)
+        if name in spelled:  # e.g. total_timesteps and total-timesteps: which one would win?
+            raise ValueError(
+                f"{where}: --{name} is given twice, as {spelled[name]!r} and {key!r}; keep one"
+            )
+        spelled[name] = key
         if name in RESERVED_FLAGS:
             raise ValueError(f"{where}: --{name} is set by the sweep for every run")
         if isinstance(value, Mapping):
@@ -415,13 +432,10 @@ def _evaluation(table: Any) -> EvaluationSettings:
     perturbations = table.get("perturbations")
     if perturbations is not None and not isinstance(perturbations, Mapping):
         raise ValueError("[evaluation.perturbations] must be a table of name = [levels]")
-    seed = table.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise ValueError(f"[evaluation] seed must be an integer, got {seed!r}")
     return EvaluationSettings(
         perturbations=resolve_perturbations(perturbations),
         episodes=_positive_int(table.get("episodes", PAPER_EPISODES), "[evaluation] episodes"),
-        seed=seed,
+        seed=_reset_seed(table, "[evaluation]"),
         max_episode_steps=_optional_positive_int(
             table.get("max_episode_steps"), "[evaluation] max_episode_steps"
         ),
@@ -441,9 +455,6 @@ def _compression(table: Any) -> CompressionSettings:
     decimals = table.get("decimals", 1)
     if isinstance(decimals, bool) or not isinstance(decimals, int) or decimals < 0:
         raise ValueError(f"[compression] decimals must be an integer >= 0, got {decimals!r}")
-    seed = table.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise ValueError(f"[compression] seed must be an integer, got {seed!r}")
     exclude = table.get("exclude_tasks", [])
     return CompressionSettings(
         algorithm=algorithm,
@@ -451,7 +462,7 @@ def _compression(table: Any) -> CompressionSettings:
         rollout_episodes=_optional_positive_int(
             table.get("rollout_episodes"), "[compression] rollout_episodes"
         ),
-        seed=seed,
+        seed=_reset_seed(table, "[compression]"),
         max_episode_steps=_optional_positive_int(
             table.get("max_episode_steps"), "[compression] max_episode_steps"
         ),
