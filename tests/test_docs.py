@@ -18,6 +18,12 @@ Three checks:
     in the block, so a replacement that no longer matches fails instead of silently running the
     full-size command. ``\\"`` and ``\\\\`` escape a quote and a backslash inside the strings.
 
+  One comment is about the whole page, on a line of its own anywhere outside a block:
+  ``<!-- docs-test: requires NAME [NAME ...] -->`` names what the page's code needs that a machine
+  may lack (``h1``: Menagerie's Unitree H1; ``sb3``, ``robotics``, ``ray``: optional extras). The
+  page's test is marked ``requires(NAME, ...)``, which the root ``conftest.py`` skips, saying how
+  to get what is missing.
+
 * **The site builds** with ``mkdocs build --strict``: broken links, anchors and API references
   fail it.
 
@@ -25,9 +31,10 @@ Three checks:
   driven through chromedriver's W3C WebDriver HTTP interface with the standard library. The
   built site is served on 127.0.0.1; a tutorial page is screenshotted to PNG, every page with an
   image is checked for broken images, the equations of the concepts page must typeset, and no
-  request may fail or leave the local server. Without Chromium this test fails, saying how to
-  install it (``.ci/run`` installs it when missing); ``TERL_DOCS_SKIP_BROWSER=1`` skips it on a
-  machine that cannot have a browser. ``TERL_DOCS_SCREENSHOT_DIR=DIR`` keeps the screenshot.
+  request may fail or leave the local server. Without Chromium this test is skipped, saying how
+  to install it; under CI (``CI`` set, as CI services do, and as ``.ci/run`` does, which installs
+  Chromium when missing) it fails instead. ``TERL_DOCS_SKIP_BROWSER=1`` skips it even there, for
+  a machine that cannot have a browser. ``TERL_DOCS_SCREENSHOT_DIR=DIR`` keeps the screenshot.
 """
 
 from __future__ import annotations
@@ -59,7 +66,9 @@ DOCS = REPO_ROOT / "docs"
 RUNNABLE_LANGUAGES = ("python", "bash")
 # Folders a page's code may use, linked into its temporary working folder.
 LINKED_FOLDERS = ("cleanrl_scripts", "benchmarks")
-PAGE_TIMEOUT_S = 300
+# Stops a page that hangs, not a slow machine: tutorials/baselines.md took 190 s on its own on a
+# 2-core machine shared with other jobs (load 11), longer beside the suite's second worker.
+PAGE_TIMEOUT_S = 900
 
 DIRECTIVE_LINE = re.compile(r"^\s*<!--\s*docs-test:(?P<body>.*?)-->\s*$")
 OPENING_FENCE = re.compile(r"^(?P<indent>[ \t]*)(?P<fence>`{3,}|~{3,})(?P<info>.*)$")
@@ -107,7 +116,7 @@ def _unescape(text: str) -> str:
 
 
 def parse_directive(body: str, where: str) -> tuple[bool, tuple[tuple[str, str], ...]]:
-    """Parse the text of a ``<!-- docs-test: ... -->`` comment into (skip, replacements)."""
+    """Parse the text of a block's ``<!-- docs-test: ... -->`` comment into (skip, replacements)."""
     body = body.strip()
     if body == "skip":
         return True, ()
@@ -129,9 +138,16 @@ def parse_directive(body: str, where: str) -> tuple[bool, tuple[tuple[str, str],
 
 def parse_blocks(text: str, page: Path) -> list[Block]:
     """The fenced code blocks of a Markdown page, in order, with their docs-test comments."""
+    return parse_page(text, page)[0]
+
+
+def parse_page(text: str, page: Path) -> tuple[list[Block], tuple[str, ...]]:
+    """A Markdown page's fenced code blocks, in order, with their docs-test comments, and what
+    its ``<!-- docs-test: requires ... -->`` comments name."""
     lines = text.splitlines()
     blocks: list[Block] = []
-    pending: tuple[int, str] | None = None  # (line number, body) of a docs-test comment
+    requirements: list[str] = []
+    pending: tuple[int, str] | None = None  # (line number, body) of a block's docs-test comment
     index = 0
     while index < len(lines):
         line = lines[index]
@@ -139,7 +155,14 @@ def parse_blocks(text: str, page: Path) -> list[Block]:
         if directive:
             if pending is not None:
                 raise ValueError(f"{_display(page)}:{pending[0]}: two docs-test comments in a row")
-            pending = (index + 1, directive.group("body"))
+            body = directive.group("body").strip()
+            words = body.split()
+            if words[:1] == ["requires"]:  # about the page, not the next block
+                if len(words) == 1:
+                    raise ValueError(f"{_display(page)}:{index + 1}: docs-test requires no name")
+                requirements.extend(words[1:])
+            else:
+                pending = (index + 1, body)
             index += 1
             continue
         opening = OPENING_FENCE.match(line)
@@ -172,7 +195,7 @@ def parse_blocks(text: str, page: Path) -> list[Block]:
         index = end + 1
     if pending is not None:
         raise ValueError(f"{_display(page)}:{pending[0]}: docs-test comment before no block")
-    return blocks
+    return blocks, tuple(requirements)
 
 
 def runnable_pages() -> list[Path]:
@@ -278,15 +301,46 @@ def test_parse_blocks_rejects_stale_and_malformed_comments(tmp_path: Path) -> No
             parse_blocks(text, page)
 
 
+def test_requires_comments_name_what_the_page_needs(tmp_path: Path) -> None:
+    page = tmp_path / "page.md"
+    text = "# H1\n<!-- docs-test: requires h1 -->\n\n<!-- docs-test: requires sb3 ray -->\n"
+    blocks, requirements = parse_page(text + "<!-- docs-test: skip -->\n```bash\nx\n```\n", page)
+    assert requirements == ("h1", "sb3", "ray")
+    assert [(block.line, block.skip) for block in blocks] == [(7, True)]
+    for malformed in (
+        "<!-- docs-test: requires -->\n",
+        "<!-- docs-test: skip -->\n<!-- docs-test: requires h1 -->\n```bash\nx\n```\n",
+    ):
+        with pytest.raises(ValueError):
+            parse_page(malformed, page)
+
+
+def test_pages_that_need_the_h1_are_marked() -> None:
+    marks = {case.id: [mark.args for mark in case.marks] for case in page_cases()}
+    assert marks["tutorials/h1_walk.md"] == marks["analysis.md"] == [("h1",)]
+    assert marks["getting_started.md"] == []
+
+
 def test_every_runnable_page_is_found() -> None:
     """The discovery the page tests rely on finds the tutorials (and so any page added later)."""
     found = {page.relative_to(DOCS).as_posix() for page in runnable_pages()}
     assert {"getting_started.md", "tutorials/wrap_an_env.md", "tutorials/h1_walk.md"} <= found
 
 
-@pytest.mark.parametrize(
-    "page", runnable_pages(), ids=lambda page: page.relative_to(DOCS).as_posix()
-)
+def page_cases() -> list[Any]:
+    """The runnable pages as test parameters, each marked with what its code requires."""
+    cases = []
+    for page in runnable_pages():
+        try:
+            requirements = parse_page(page.read_text("utf-8"), page)[1]
+        except ValueError:
+            requirements = ()  # the test fails with the parser's message
+        marks = [pytest.mark.requires(*requirements)] if requirements else []
+        cases.append(pytest.param(page, marks=marks, id=page.relative_to(DOCS).as_posix()))
+    return cases
+
+
+@pytest.mark.parametrize("page", page_cases())
 def test_page_runs_as_written(page: Path, tmp_path: Path) -> None:
     blocks = [b for b in parse_blocks(page.read_text("utf-8"), page) if b.runnable]
     for folder in LINKED_FOLDERS:
@@ -459,17 +513,43 @@ class WebDriver:
         return self.command("POST", f"execute/{kind}", {"script": source, "args": []})
 
 
-@pytest.fixture(scope="module")
-def browser(tmp_path_factory: pytest.TempPathFactory):
+def find_chromium() -> tuple[str, str]:
+    """The paths of ``chromium`` and ``chromedriver``; skips the render check without them, or
+    fails it under CI, which must not lose the check silently."""
     if os.environ.get("TERL_DOCS_SKIP_BROWSER") == "1":
         pytest.skip("TERL_DOCS_SKIP_BROWSER=1")
     chromium = shutil.which("chromium")
     chromedriver = shutil.which("chromedriver")
     if chromium is None or chromedriver is None:
-        pytest.fail(
-            "the render check needs Debian's Chromium: apt-get install chromium chromium-driver "
-            "(.ci/run does it), or set TERL_DOCS_SKIP_BROWSER=1 to skip it"
+        needs = (
+            "the render check needs Debian's Chromium and chromedriver, not found on PATH: "
+            "apt-get install chromium chromium-driver (.ci/run does it)"
         )
+        if os.environ.get("CI", "").lower() not in ("", "0", "false"):
+            pytest.fail(f"{needs}, or set TERL_DOCS_SKIP_BROWSER=1 to skip it under CI")
+        pytest.skip(needs)
+    return chromium, chromedriver
+
+
+def test_a_missing_browser_skips_the_render_check_but_fails_it_under_ci(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.setenv("PATH", str(tmp_path))  # no chromium there
+    monkeypatch.delenv("TERL_DOCS_SKIP_BROWSER", raising=False)
+    monkeypatch.delenv("CI", raising=False)
+    with pytest.raises(pytest.skip.Exception, match="apt-get install chromium chromium-driver"):
+        find_chromium()
+    monkeypatch.setenv("CI", "true")
+    with pytest.raises(pytest.fail.Exception, match="TERL_DOCS_SKIP_BROWSER=1"):
+        find_chromium()
+    monkeypatch.setenv("TERL_DOCS_SKIP_BROWSER", "1")
+    with pytest.raises(pytest.skip.Exception, match="TERL_DOCS_SKIP_BROWSER=1"):
+        find_chromium()
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory: pytest.TempPathFactory):
+    chromium, chromedriver = find_chromium()
     port = _free_port()
     profile = tmp_path_factory.mktemp("chromium-profile")
     driver_log = profile.parent / "chromedriver.log"
@@ -552,8 +632,9 @@ MathJax.startup.promise.then(() => done({
 """
 
 
+# The browser comes first: without one, the test skips before it builds the site.
 def test_site_renders_in_chromium(
-    built_site: Path, served_site: tuple[str, list[tuple[str, int]]], browser: WebDriver
+    browser: WebDriver, built_site: Path, served_site: tuple[str, list[tuple[str, int]]]
 ) -> None:
     base, requests = served_site
     with_images = sorted(

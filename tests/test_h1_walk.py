@@ -5,10 +5,8 @@ from __future__ import annotations
 import math
 import os
 import pickle
-import sys
 import warnings
 from collections.abc import Iterator
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -17,34 +15,19 @@ from gymnasium.utils.env_checker import check_env
 
 import terl_wrappers.envs  # noqa: F401 (registers terl/H1Walk-v0)
 from terl_wrappers import TrajectoryEntropyWrapper, make_env
-from terl_wrappers.envs import h1_walk
 from terl_wrappers.envs.h1_walk import (
     ACTUATOR_GAINS,
     HIP_PITCH_RANGE,
     KEYFRAME_QPOS,
-    H1ModelUnavailableError,
     H1WalkEnv,
 )
 
-# The project's offline copy of Menagerie's unitree_h1 lies in shared/ beside the repository. Set
-# it at import, not in a fixture, so that the module's doctests collected after this file (same
-# pytest session) find the model too; a MENAGERIE_ROOT set by the caller is left alone.
-_SHARED_MENAGERIE = Path(__file__).resolve().parents[2] / "shared" / "menagerie"
-if not os.environ.get("MENAGERIE_ROOT") and (_SHARED_MENAGERIE / "unitree_h1").is_dir():
-    os.environ["MENAGERIE_ROOT"] = str(_SHARED_MENAGERIE)
-
-
-@pytest.fixture(scope="module")
-def h1_model() -> None:
-    """Skips the test when Menagerie's H1 cannot be had (the error tests need no model)."""
-    try:
-        h1_walk.load_menagerie_h1()
-    except H1ModelUnavailableError as err:
-        pytest.skip(f"Menagerie's unitree_h1 is unavailable here, so H1 Walk is untested: {err}")
+# Every test here runs the model; those that need none are in test_h1_walk_no_model.py.
+pytestmark = pytest.mark.requires("h1")
 
 
 @pytest.fixture
-def env(h1_model: None) -> Iterator[H1WalkEnv]:
+def env() -> Iterator[H1WalkEnv]:
     env = H1WalkEnv()
     yield env
     env.close()
@@ -280,7 +263,6 @@ def test_passes_gymnasium_env_checker(env: H1WalkEnv) -> None:
     assert other == []
 
 
-@pytest.mark.usefixtures("h1_model")
 def test_rgb_array_render() -> None:
     env = H1WalkEnv(render_mode="rgb_array", width=96, height=64)
     env.reset(seed=0)
@@ -307,7 +289,6 @@ def test_render_without_mode_returns_none(env: H1WalkEnv) -> None:
         assert env.render() is None
 
 
-@pytest.mark.usefixtures("h1_model")
 def test_make_env_and_gym_make() -> None:
     env = make_env("terl/H1Walk-v0", seed=0)
     assert env.spec is not None and env.spec.max_episode_steps == 1000
@@ -322,7 +303,6 @@ def test_make_env_and_gym_make() -> None:
     raw.close()
 
 
-@pytest.mark.usefixtures("h1_model")
 def test_trajectory_entropy_wrapper_on_h1() -> None:
     env = TrajectoryEntropyWrapper(
         gym.make("terl/H1Walk-v0"),
@@ -347,7 +327,6 @@ def test_trajectory_entropy_wrapper_on_h1() -> None:
     env.close()
 
 
-@pytest.mark.usefixtures("h1_model")
 def test_mass_scale_changes_dynamics() -> None:
     envs = [H1WalkEnv(), H1WalkEnv()]
     envs[1].model.body_mass[:] *= 1.5
@@ -370,43 +349,9 @@ def test_pickles(env: H1WalkEnv) -> None:
     clone.close()
 
 
-@pytest.mark.parametrize("kwargs", [{"render_mode": "human"}, {"width": 0}, {"height": True}])
-def test_constructor_arguments_are_checked(kwargs: dict[str, object]) -> None:
-    with pytest.raises(ValueError, match=r"render_mode|width|height"):
-        H1WalkEnv(**kwargs)
-
-
 def test_step_checks_the_action(env: H1WalkEnv) -> None:
     env.reset(seed=0)
     with pytest.raises(ValueError, match="shape"):
         env.step(np.zeros(18, dtype=np.float32))
     with pytest.raises(ValueError, match="finite"):
         env.step(np.full(19, np.nan, dtype=np.float32))
-
-
-def test_clear_error_when_menagerie_root_lacks_the_model(
-    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
-) -> None:
-    monkeypatch.setenv("MENAGERIE_ROOT", str(tmp_path))
-    with pytest.raises(H1ModelUnavailableError, match="MENAGERIE_ROOT") as err:
-        H1WalkEnv()
-    assert "pip install" in str(err.value) and "unitree_h1" in str(err.value)
-    with pytest.raises(H1ModelUnavailableError):
-        gym.make("terl/H1Walk-v0")
-
-
-def test_clear_error_when_download_fails(monkeypatch: pytest.MonkeyPatch) -> None:
-    import mujoco_menagerie
-
-    def fail(name: str):
-        raise mujoco_menagerie.DownloadError(f"{name}: network is unreachable")
-
-    monkeypatch.setattr(mujoco_menagerie, "get", fail)
-    with pytest.raises(H1ModelUnavailableError, match=r"network is unreachable.*MENAGERIE_ROOT"):
-        H1WalkEnv()
-
-
-def test_clear_error_when_package_missing(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(sys.modules, "mujoco_menagerie", None)  # makes the import fail
-    with pytest.raises(H1ModelUnavailableError, match=r"not installed.*mujoco-menagerie"):
-        H1WalkEnv()

@@ -3,11 +3,18 @@
 from __future__ import annotations
 
 import gymnasium as gym
-import gymnasium_robotics
 import numpy as np
 import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
+
+pytest.importorskip(
+    "gymnasium_robotics",
+    reason='the "robotics" extra is not installed: pip install -e ".[robotics]" '
+    "(the README's install command includes it)",
+)
+
+import gymnasium_robotics
 
 from terl_wrappers import TrajectoryEntropyVectorWrapper, TrajectoryEntropyWrapper
 

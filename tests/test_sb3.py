@@ -1,3 +1,5 @@
+"""The Stable-Baselines3 integration (the ``sb3`` extra) on real SB3 agents and DMC physics."""
+
 from __future__ import annotations
 
 import csv
@@ -8,6 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+
+pytest.importorskip(
+    "stable_baselines3",
+    reason='the "sb3" extra is not installed: pip install -e ".[sb3]" '
+    "(the README's install command includes it)",
+)
+
 from stable_baselines3 import SAC
 from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.env_util import make_vec_env
