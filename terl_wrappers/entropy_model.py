@@ -219,6 +219,15 @@ class NumpyEntropyModel:
         self._config = model.config
         self.refresh()
 
+    def __getstate__(self) -> dict[str, object]:
+        # The arrays are views of the parameters; a copy of them would be a frozen snapshot.
+        return {"_model": self._model, "_config": self._config}
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        """Rebuild the views on the copied model (``copy.deepcopy``, pickle)."""
+        self.__dict__.update(state)
+        self.refresh()
+
     @property
     def shares_memory(self) -> bool:
         """Whether the arrays are views of the torch parameters (CPU models)."""

@@ -329,3 +329,17 @@ def test_vector_huge_observations_are_skipped_and_actions_are_shape_checked(peri
             assert "log q" in info["terl_skipped"][0] and info["terl_skipped"][1] is None
     with pytest.raises(ValueError, match="shape"):
         envs.step(np.zeros((2, 1), np.float32))
+
+
+def test_the_vector_wrapper_records_its_constructor_arguments(periodic_env_cls):
+    envs = TrajectoryEntropyVectorWrapper(
+        SyncVectorEnv([periodic_env_cls] * 2), alpha=0.1, target_bits=-3.0, batch_size=16, seed=4
+    )
+    kwargs = envs._saved_kwargs
+    assert (kwargs["alpha"], kwargs["target_bits"], kwargs["batch_size"], kwargs["seed"]) == (
+        0.1,
+        -3.0,
+        16,
+        4,
+    )
+    assert isinstance(envs, gym.utils.RecordConstructorArgs)

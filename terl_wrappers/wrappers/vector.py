@@ -388,7 +388,9 @@ class SharedModelControls:
         self._core.invalidate_latents()
 
 
-class TrajectoryEntropyVectorWrapper(SharedModelControls, VectorWrapper):
+class TrajectoryEntropyVectorWrapper(
+    SharedModelControls, VectorWrapper, gym.utils.RecordConstructorArgs
+):
     """TERL's bonus for every sub-environment of a vector env, from one shared model.
 
     One encoder and one action predictor serve all sub-environments: each vector step runs one
@@ -484,7 +486,25 @@ class TrajectoryEntropyVectorWrapper(SharedModelControls, VectorWrapper):
         device: str | torch.device = "cpu",
         seed: int | None = None,
     ) -> None:
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(
+            self,
+            alpha=alpha,
+            target_bits=target_bits,
+            alpha_lr=alpha_lr,
+            learning_starts=learning_starts,
+            train_every=train_every,
+            gradient_steps=gradient_steps,
+            batch_size=batch_size,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            latent_dim=latent_dim,
+            hidden_dim=hidden_dim,
+            log_std_bounds=log_std_bounds,
+            observation_keys=observation_keys,
+            device=str(device),
+            seed=seed,
+        )
+        VectorWrapper.__init__(self, env)
         self.autoreset_mode = _autoreset_mode(env)
         trainer, flattener, normalizer = make_trainer(
             env.single_observation_space,
