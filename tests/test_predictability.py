@@ -67,7 +67,7 @@ def test_the_shared_predictor_ranks_predictable_actions_below_random_ones(tmp_pa
     fake_run(
         tmp_path, "pendulum__erratic__seed1", "sac", lambda s, rng: rng.uniform(-2, 2, (len(s), 1))
     )
-    results = {r.run: r for r in measure_predictability(tmp_path, updates=400)}
+    results = {r.run: r for r in measure_predictability(tmp_path, epochs=400)}
     steady, erratic = results["pendulum__steady__seed1"], results["pendulum__erratic__seed1"]
     assert steady.shared_bits < erratic.shared_bits - 1.0
     assert steady.steps == erratic.steps == 2 * 59  # the held-out half of 4 episodes of 60 steps
@@ -85,4 +85,4 @@ def test_the_shared_predictor_ranks_predictable_actions_below_random_ones(tmp_pa
 def test_a_run_needs_two_evaluation_episodes(tmp_path):
     fake_run(tmp_path, "pendulum__one__seed1", "sac", lambda s, rng: 0 * s[:, :1], episodes=1)
     with pytest.raises(ValueError, match="at least 2 evaluation episodes"):
-        measure_predictability(tmp_path, updates=10)
+        measure_predictability(tmp_path, max_updates=10)

@@ -17,9 +17,11 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from terl_wrappers.analysis import read_compression, read_results
+from terl_wrappers.analysis.predictability import read_predictability
 from terl_wrappers.analysis.runs import RunInfo
 from terl_wrappers.cli import main
 from terl_wrappers.experiments import (
@@ -45,7 +47,7 @@ batch-size = 16
 hidden-dim = 16
 buffer-size = 1000
 eval-every = {steps}
-eval-episodes = 1
+eval-episodes = 2
 max-episode-steps = 40
 checkpoint-every = 40
 """
@@ -317,10 +319,15 @@ def test_report_evaluates_finished_runs_and_writes_tables_and_figures(finished, 
     assert "| Cheetah Run |" in tables and "Performance kept under mass change" in tables
     readme = (report / "README.md").read_text()
     assert "terl sweep report" in readme and "Runs finished: 2 of 2" in readme
-    for figure in ("learning_curves", "robustness", "compression", "actions_cheetah-run"):
+    figures = ("learning_curves", "robustness", "compression", "actions_cheetah-run")
+    for figure in (*figures, "gait_cheetah-run"):
         assert (report / f"{figure}.png").stat().st_size > 0
         assert f"]({figure}.png)" in readme
     assert "Performance kept under action noise" in readme  # the tables are in the README
+    bits = {r.method: r for r in read_predictability(report / "predictability.csv")}
+    assert set(bits) == {"sac", "sac_terl"} and np.isnan(bits["sac"].own_bits)
+    assert np.isfinite(bits["sac_terl"].own_bits) and np.isfinite(bits["sac"].shared_bits)
+    assert "Bits per step of the evaluation actions" in readme
 
     # A second report evaluates nothing again.
     state = SweepState.load(spec.state_path)
@@ -341,6 +348,7 @@ def test_report_evaluates_finished_runs_and_writes_tables_and_figures(finished, 
 
 
 # --------------------------------------------------------------------------------------- Ray
+@pytest.mark.requires("ray")
 def test_sweep_on_a_local_ray_cluster(tmp_path, monkeypatch):
     import ray
 

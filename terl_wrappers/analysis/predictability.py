@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 import os
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
@@ -26,7 +27,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from terl_wrappers.analysis.runs import TRAJECTORIES_FILE, RunInfo, find_runs, torch_threads
+from terl_wrappers.analysis.runs import (
+    TRAJECTORIES_FILE,
+    RunInfo,
+    find_runs,
+    method_label,
+    order_methods,
+    order_tasks,
+    task_label,
+    torch_threads,
+)
+from terl_wrappers.analysis.stats import mean_ci
 from terl_wrappers.entropy_model import (
     LOG_2,
     EntropyModelConfig,
@@ -143,7 +154,8 @@ def _bits(model: TrajectoryEntropyModel, episodes: Episodes) -> float:
 def train_shared_predictor(
     episodes: Sequence[Episodes],
     *,
-    updates: int = 5_000,
+    epochs: float = 20.0,
+    max_updates: int = 5_000,
     batch_size: int = 256,
     learning_rate: float = 3e-4,
     seed: int = 0,
@@ -152,7 +164,8 @@ def train_shared_predictor(
 
     Args:
         episodes: Each run's training episodes.
-        updates: Adam steps.
+        epochs: Passes over the pool (in expectation: batches are drawn with replacement).
+        max_updates: At most this many Adam steps, whatever the pool's size.
         batch_size: Transitions per step, drawn uniformly from the pool.
         learning_rate: Adam learning rate.
         seed: Seeds the initialization and the batches.
@@ -160,6 +173,7 @@ def train_shared_predictor(
     pool = [
         np.concatenate(parts) for parts in zip(*(e.transitions() for e in episodes), strict=True)
     ]
+    updates = min(max_updates, max(1, math.ceil(epochs * len(pool[0]) / batch_size)))
     obs_dim, action_dim = pool[0].shape[1], pool[1].shape[1]
     generator = torch.Generator().manual_seed(seed)
     with torch.random.fork_rng(devices=[]):
@@ -179,7 +193,8 @@ def train_shared_predictor(
 def measure_predictability(
     runs: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
     *,
-    updates: int = 5_000,
+    epochs: float = 20.0,
+    max_updates: int = 5_000,
     seed: int = 0,
     threads: int | None = 1,
 ) -> list[RunBits]:
@@ -191,7 +206,8 @@ def measure_predictability(
 
     Args:
         runs: Run folders, or folders above them.
-        updates: Adam steps of each task's shared predictor.
+        epochs: Passes of each task's shared predictor over its pooled training transitions.
+        max_updates: At most this many Adam steps per shared predictor.
         seed: Seeds the shared predictors.
         threads: Torch CPU threads while training (``None``: leave torch's setting).
 
@@ -209,7 +225,7 @@ def measure_predictability(
         for task_runs in by_task.values():
             halves = [_read_episodes(info).split() for info in task_runs]
             shared = train_shared_predictor(
-                [train for train, _ in halves], updates=updates, seed=seed
+                [train for train, _ in halves], epochs=epochs, max_updates=max_updates, seed=seed
             )
             for info, (_, held_out) in zip(task_runs, halves, strict=True):
                 own = _own_model(info)
@@ -254,3 +270,37 @@ def read_predictability(path: str | os.PathLike[str]) -> list[RunBits]:
             )
             for row in csv.DictReader(f)
         ]
+
+
+def _cell(values: Sequence[float]) -> str:
+    finite = [v for v in values if np.isfinite(v)]
+    if not finite:
+        return "-"
+    mean, half = mean_ci(finite)
+    return f"{mean:.2f}" if not np.isfinite(half) else f"{mean:.2f} ± {half:.2f}"
+
+
+def predictability_table(results: Sequence[RunBits]) -> str:
+    """A Markdown table: per task and method, mean bits per step ± 90% CI over seeds.
+
+    Example:
+        >>> rows = [RunBits("a", "walker-walk", "sac", 1, float("nan"), 3.0, 10),
+        ...         RunBits("b", "walker-walk", "sac", 2, float("nan"), 5.0, 10)]
+        >>> print(predictability_table(rows))
+        | task | method | bits per step, shared predictor | bits per step, own predictor | runs |
+        | --- | --- | --- | --- | --- |
+        | Walker Walk | SAC | 4.00 ± 6.31 | - | 2 |
+    """
+    lines = [
+        "| task | method | bits per step, shared predictor | bits per step, own predictor | runs |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for task in order_tasks(r.task for r in results):
+        of_task = [r for r in results if r.task == task]
+        for method in order_methods(r.method for r in of_task):
+            rows = [r for r in of_task if r.method == method]
+            shared = _cell([r.shared_bits for r in rows])
+            own = _cell([r.own_bits for r in rows])
+            label = f"| {task_label(task)} | {method_label(method)} | {shared} | {own} |"
+            lines.append(f"{label} {len(rows)} |")
+    return "\n".join(lines)

@@ -7,10 +7,14 @@ Those jobs are recorded, retried and resumed like training runs; a run evaluated
 the same settings is not evaluated again (a run trained again is). Then, in ``report/``:
 
 * ``robustness.csv``, ``compression.csv``: every run's rows, merged;
+* ``predictability.csv``: bits per step of every run's held-out evaluation actions under its
+  own predictor and one shared predictor per task
+  (:func:`~terl_wrappers.analysis.predictability.measure_predictability`);
 * ``tables.md``: scores, performance kept under each perturbation, compressibility
-  (:func:`~terl_wrappers.analysis.tables.write_tables`);
+  (:func:`~terl_wrappers.analysis.tables.write_tables`), and bits per step;
 * figures (PNG and SVG): ``learning_curves``, ``robustness``, ``compression`` and
-  ``actions_<task>`` per task (:mod:`~terl_wrappers.analysis.plots`);
+  ``actions_<task>`` per task (:mod:`~terl_wrappers.analysis.plots`), and ``gait_<task>.png``,
+  a filmstrip of one policy per method (:func:`~terl_wrappers.analysis.video.filmstrip`);
 * ``README.md``: what was run (sweep file, grid, commands, date, machine), which runs are
   missing, the figures and the tables.
 """
@@ -150,6 +154,7 @@ def _figures(
     )
     from terl_wrappers.analysis.robustness import BASELINE, read_results
     from terl_wrappers.analysis.runs import task_label, task_name
+    from terl_wrappers.analysis.video import filmstrip
 
     report = spec.report_dir
     folders = [spec.runs_dir / run.name for run in runs]
@@ -162,9 +167,16 @@ def _figures(
         )
     for env_id in dict.fromkeys(run.env_id for run in runs):
         task = task_name(env_id)
-        of_task = [spec.runs_dir / run.name for run in runs if run.env_id == env_id]
-        path = plot_action_trajectories(of_task, report / f"actions_{task}")[0]
+        of_task = [run for run in runs if run.env_id == env_id]
+        folders = [spec.runs_dir / run.name for run in of_task]
+        path = plot_action_trajectories(folders, report / f"actions_{task}")[0]
         figures.append((f"Actions, {task_label(task)}", path))
+        # One row per method: its lowest seed's policy, so the gaits compare at a glance.
+        first = {}
+        for run in sorted(of_task, key=lambda r: r.seed):
+            first.setdefault(run.method, spec.runs_dir / run.name)
+        gait = filmstrip(list(first.values()), report / f"gait_{task}.png")
+        figures.append((f"Gait, {task_label(task)}", gait))
     return figures
 
 
@@ -270,6 +282,11 @@ def build_report(
         ValueError: If no run of the sweep has finished.
         SweepError: If another driver works on the same output directory.
     """
+    from terl_wrappers.analysis.predictability import (
+        measure_predictability,
+        predictability_table,
+        write_predictability,
+    )
     from terl_wrappers.analysis.tables import write_tables
 
     runs = finished_runs(spec)
@@ -304,6 +321,25 @@ def build_report(
             robustness=robustness,
             runs=[spec.runs_dir / r.name for r in runs],
             compression=compression,
+        )
+        try:
+            bits = measure_predictability([spec.runs_dir / r.name for r in runs])
+        except ValueError as err:  # e.g. runs evaluated on a single episode
+            bits_section = f"Not measured: {err}."
+        else:
+            write_predictability(bits, report / "predictability.csv")
+            bits_section = (
+                "Held-out evaluation episodes under one predictor trained on all runs of the "
+                "task (shared) and under each TERL run's own learned predictor (own); mean ± "
+                "90% CI over seeds. Fewer bits: more predictable actions.\n\n"
+                + predictability_table(bits)
+            )
+        atomic_write_text(
+            tables,
+            tables.read_text().rstrip("\n")
+            + "\n\n## Bits per step of the evaluation actions\n\n"
+            + bits_section
+            + "\n",
         )
         figures = _figures(spec, runs, robustness, compression)
         readme = atomic_write_text(
