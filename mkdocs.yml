@@ -125,5 +125,6 @@ nav:
       - Command line: reference/cli.md
   - Results:
       - results.md
+      - The walker study: results/study_walker.md
       # The hook turns this entry into a section with one page per benchmarks/results/*.md.
       - Benchmarks: results/benchmarks/index.md
