@@ -11,11 +11,9 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
-
-from terl_wrappers.experiments.state import SweepError
 
 if TYPE_CHECKING:
     from terl_wrappers.analysis.runs import RunInfo
@@ -64,14 +62,7 @@ class _SkippedRuns:
         return 1
 
 
-def _add_evaluate(sub: argparse._SubParsersAction) -> None:
-    from terl_wrappers.analysis.robustness import (
-        ACTION_NOISE_SIGMAS,
-        MASS_SCALES,
-        OBSERVATION_NOISE_SIGMAS,
-        PAPER_EPISODES,
-    )
-
+def _add_evaluate(sub: argparse._SubParsersAction, arguments: bool) -> None:
     p = sub.add_parser(
         "evaluate",
         help="zero-shot robustness of trained policies under mass change and noise",
@@ -98,6 +89,15 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
             "terl plot robustness results/robustness.csv"
         ),
     )
+    if not arguments:
+        return
+    from terl_wrappers.analysis.robustness import (
+        ACTION_NOISE_SIGMAS,
+        MASS_SCALES,
+        OBSERVATION_NOISE_SIGMAS,
+        PAPER_EPISODES,
+    )
+
     p.add_argument("runs", nargs="+", help=_RUNS_HELP + " (each needs model.pt)")
     p.add_argument(
         "-o", "--output", default="robustness.csv", help="the CSV (default: %(default)s)"
@@ -177,9 +177,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     return skipped.exit_status()
 
 
-def _add_compress(sub: argparse._SubParsersAction) -> None:
-    from terl_wrappers.analysis.compression import COMPRESSORS
-
+def _add_compress(sub: argparse._SubParsersAction, arguments: bool) -> None:
     p = sub.add_parser(
         "compress",
         help="compressibility of state-action trajectories (the paper's bzip2 measure)",
@@ -202,6 +200,10 @@ def _add_compress(sub: argparse._SubParsersAction) -> None:
             "next: terl plot compression results/compression.csv"
         ),
     )
+    if not arguments:
+        return
+    from terl_wrappers.analysis.compression import COMPRESSORS
+
     p.add_argument("runs", nargs="+", help=_RUNS_HELP)
     p.add_argument(
         "-o", "--output", default="compression.csv", help="the CSV (default: %(default)s)"
@@ -241,7 +243,7 @@ def _compress(args: argparse.Namespace) -> int:
     return skipped.exit_status()
 
 
-def _add_plot(sub: argparse._SubParsersAction) -> None:
+def _add_plot(sub: argparse._SubParsersAction, arguments: bool) -> None:
     p = sub.add_parser(
         "plot",
         help="figures: learning curves, robustness, action trajectories, compression",
@@ -258,6 +260,8 @@ def _add_plot(sub: argparse._SubParsersAction) -> None:
             "  terl plot compression results/compression.csv -o figures/compression"
         ),
     )
+    if not arguments:
+        return
     kinds = p.add_subparsers(dest="kind", required=True, metavar="FIGURE")
 
     def common(q: argparse.ArgumentParser, default: str) -> None:
@@ -359,7 +363,7 @@ def _plot_compression(args: argparse.Namespace) -> int:
     return _print_paths(plot_compression(args.results, args.output, formats=args.formats))
 
 
-def _add_tables(sub: argparse._SubParsersAction) -> None:
+def _add_tables(sub: argparse._SubParsersAction, arguments: bool) -> None:
     p = sub.add_parser(
         "tables",
         help="Markdown tables: scores, performance kept, compressibility",
@@ -377,6 +381,8 @@ def _add_tables(sub: argparse._SubParsersAction) -> None:
             "--compression results/compression.csv -o results/tables.md"
         ),
     )
+    if not arguments:
+        return
     p.add_argument("--runs", nargs="+", help=_RUNS_HELP + " (each needs summary.json)")
     p.add_argument("--robustness", help="robustness CSV written by terl evaluate")
     p.add_argument("--compression", help="compression CSV written by terl compress")
@@ -408,7 +414,7 @@ def _tables(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_video(sub: argparse._SubParsersAction) -> None:
+def _add_video(sub: argparse._SubParsersAction, arguments: bool) -> None:
     p = sub.add_parser(
         "video",
         help="gait videos (MP4/GIF) and a filmstrip PNG of trained policies",
@@ -426,6 +432,8 @@ def _add_video(sub: argparse._SubParsersAction) -> None:
             "--filmstrip figures/gaits.png"
         ),
     )
+    if not arguments:
+        return
     p.add_argument("runs", nargs="+", help=_RUNS_HELP + " (each needs model.pt)")
     p.add_argument("-o", "--output", default="videos", help="video file or folder (%(default)s)")
     p.add_argument("--format", choices=("mp4", "gif"), default="mp4", help="when -o is a folder")
@@ -484,7 +492,7 @@ def _video(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_sweep(sub: argparse._SubParsersAction) -> None:
+def _add_sweep(sub: argparse._SubParsersAction, arguments: bool) -> None:
     p = sub.add_parser(
         "sweep",
         help="a grid of training runs (methods x tasks x seeds) on a local pool or Ray",
@@ -506,6 +514,8 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
             "  terl sweep report sweeps/small.toml              # report/README.md"
         ),
     )
+    if not arguments:
+        return
     actions = p.add_subparsers(dest="action", required=True, metavar="ACTION")
 
     def common(q: argparse.ArgumentParser) -> None:
@@ -597,20 +607,12 @@ def _sweep_backend(args: argparse.Namespace, cpus: int) -> Any:
 
 
 def _sweep_run(args: argparse.Namespace) -> int:
-    import shlex
-
-    from terl_wrappers.experiments import find_scripts_dir, run_sweep
-    from terl_wrappers.experiments.runner import run_job_plan
+    from terl_wrappers.experiments import run_sweep
+    from terl_wrappers.experiments.runner import plan_text
 
     spec = _sweep_spec(args)
     if args.dry_run:
-        folder = find_scripts_dir(args.scripts_dir or spec.scripts_dir)
-        for run in spec.runs():
-            command = run_job_plan(spec, run, folder).job.command()
-            done = (spec.runs_dir / run.name / "summary.json").is_file()
-            resumes = not done and (spec.runs_dir / run.name / "checkpoint.pt").is_file()
-            note = "done, skipped" if done else ("resumes" if resumes else "starts")
-            print(f"# {run.name}: {note}\n{shlex.join(command + ['--resume'] * resumes)}")
+        print(plan_text(spec, args.scripts_dir))
         return 0
     backend = _sweep_backend(args, spec.cpus)
     try:
@@ -624,23 +626,16 @@ def _sweep_run(args: argparse.Namespace) -> int:
         )
     finally:
         backend.close()
-    total = len(result.done) + len(result.skipped) + len(result.failed)
-    print(
-        f"sweep {spec.name}: {len(result.done)} run(s) trained now, {len(result.skipped)} "
-        f"already done, {len(result.failed)} failed, of {total}; runs in {spec.runs_dir}"
-    )
-    if result.failed:
-        print(f"failed: {', '.join(result.failed)} (terl sweep status {args.sweep})")
+    print(result.summary(spec))
     return 0 if result.ok else 1
 
 
 def _sweep_status(args: argparse.Namespace) -> int:
     import json
 
-    from terl_wrappers.analysis.runs import method_label, task_name
     from terl_wrappers.experiments import SweepState
-    from terl_wrappers.experiments.runner import sweep_status
-    from terl_wrappers.experiments.state import STATUSES, driver_active
+    from terl_wrappers.experiments.runner import status_text, sweep_status
+    from terl_wrappers.experiments.state import driver_active
 
     spec = _sweep_spec(args)
     active = driver_active(spec.output_dir)
@@ -649,57 +644,9 @@ def _sweep_status(args: argparse.Namespace) -> int:
     )
     if args.json:
         for row in rows:
-            record = {
-                "run": row.run.name,
-                "method": row.run.method,
-                "env_id": row.run.env_id,
-                "seed": row.run.seed,
-                "status": row.status,
-                "attempts": row.attempts,
-                "failures": row.failures,
-                "error": row.error,
-                "evaluation": row.evaluation,
-                "seconds": row.seconds,
-                "settings_changed": row.settings_changed,
-            }
-            print(json.dumps(record))
-        return 0
-    counts = {s: sum(r.status == s for r in rows) for s in STATUSES}
-    evaluated = sum(r.evaluation == "done" for r in rows)
-    driver = "a driver is running" if active else "no driver running"
-    print(
-        f"sweep {spec.name} ({spec.output_dir}, {driver}): {len(rows)} runs: "
-        + ", ".join(f"{n} {s}" for s, n in counts.items())
-        + f"; {evaluated} evaluated for the report"
-    )
-    width = max(len(task_name(t)) for t in spec.tasks) + 2
-    header = "".join(f"{method_label(m):>12}" for m in spec.methods)
-    print(f"\n{'done/seeds':<{width}}{header}")
-    for env_id in spec.tasks:
-        cells = []
-        for method in spec.methods:
-            of = [r for r in rows if r.run.env_id == env_id and r.run.method == method]
-            cells.append(f"{sum(r.status == 'done' for r in of)}/{len(of):<3}".rjust(12))
-        print(f"{task_name(env_id):<{width}}{''.join(cells)}")
-    for done, note in (
-        (True, "are kept as they are (delete a run's folder to train it again)"),
-        (False, "continue with the new flags"),
-    ):
-        changed = [r.run.name for r in rows if r.settings_changed and (r.status == "done") == done]
-        if changed:
-            print(
-                f"\n{len(changed)} {'finished' if done else 'unfinished'} run(s) last ran with "
-                f"other flags than the sweep file gives now and {note}: " + ", ".join(changed)
-            )
-    troubled = [r for r in rows if r.failures and r.status != "done"]
-    if troubled:
-        print("\nfailures:")
-    for row in troubled:
-        last = (row.error or "").strip().splitlines()
-        print(
-            f"  {row.run.name}: {row.status}, {row.failures} failed attempt(s): "
-            f"{last[-1] if last else ''}\n    log: {spec.logs_dir / (row.run.name + '.log')}"
-        )
+            print(json.dumps(row.record()))
+    else:
+        print(status_text(spec, rows, driver_running=active))
     return 0
 
 
@@ -724,8 +671,26 @@ def _sweep_report(args: argparse.Namespace) -> int:
     return 0 if result.ok else 1
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``terl`` argument parser (every subcommand)."""
+_COMMANDS: dict[str, Callable[[argparse._SubParsersAction, bool], None]] = {
+    "evaluate": _add_evaluate,
+    "compress": _add_compress,
+    "plot": _add_plot,
+    "tables": _add_tables,
+    "video": _add_video,
+    "sweep": _add_sweep,
+}
+"""Each subcommand, by what adds it (with its arguments, or only with its one-line help)."""
+
+
+def build_parser(commands: Collection[str] | None = None) -> argparse.ArgumentParser:
+    """The ``terl`` argument parser.
+
+    Args:
+        commands: The subcommands that get their arguments (``None``: all); the others have
+            only their one-line help, which is all ``terl --help`` shows. ``evaluate`` and
+            ``compress`` take their defaults from the analysis modules, whose imports (torch,
+            MuJoCo) take seconds: :func:`main` builds only the subcommand it runs.
+    """
     parser = argparse.ArgumentParser(
         prog="terl",
         formatter_class=_formatter,
@@ -747,12 +712,8 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    _add_evaluate(sub)
-    _add_compress(sub)
-    _add_plot(sub)
-    _add_tables(sub)
-    _add_video(sub)
-    _add_sweep(sub)
+    for name, add in _COMMANDS.items():
+        add(sub, commands is None or name in commands)
     return parser
 
 
@@ -762,9 +723,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     Bad arguments exit through argparse (status 2); a missing file or folder, or a bad value
     found later, prints ``terl <command>: error: ...`` and returns 2.
     """
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    args.argv = list(sys.argv[1:] if argv is None else argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser(commands=argv[:1]).parse_args(argv)
+    args.argv = argv
+    # Here, not above: --help and usage errors need not import the sweeps (and torch).
+    from terl_wrappers.experiments.state import SweepError
+
     try:
         return int(args.handler(args))
     except (FileNotFoundError, ValueError, SweepError) as err:

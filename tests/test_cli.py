@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -334,3 +335,28 @@ def test_help_explains_every_command():
         with pytest.raises(SystemExit) as exit_info:
             main([*command, "--help"])
         assert exit_info.value.code == 0
+
+
+def test_terl_help_and_the_package_start_without_torch_and_choose_mujoco_gl():
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
+    code = (
+        "import os, sys\n"
+        "import terl_wrappers\n"
+        "from terl_wrappers.cli import main\n"
+        "heavy = sorted({'torch', 'gymnasium', 'mujoco', 'matplotlib'} & set(sys.modules))\n"
+        "print(heavy, os.environ.get('MUJOCO_GL'))\n"
+        "try:\n"
+        "    main(['--help'])\n"
+        "except SystemExit:\n"
+        "    print(sorted({'torch', 'gymnasium', 'mujoco', 'matplotlib'} & set(sys.modules)))\n"
+        "print(sorted(n for n in terl_wrappers.__all__ if not hasattr(terl_wrappers, n)))\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.splitlines()
+    assert lines[0] == "[] egl"  # the package chose the backend, before anything imported MuJoCo
+    assert lines[-2] == "[]"  # terl --help, too, imports none of them
+    assert lines[-1] == "[]"  # and every public name is there, imported on first use
+    assert "usage: terl" in result.stdout

@@ -1,10 +1,18 @@
 from __future__ import annotations
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
 
-from terl_wrappers import PAPER_DMC_TASKS, TrajectoryEntropyWrapper, make_env, paper_alpha
+from terl_wrappers import (
+    PAPER_DMC_TASKS,
+    TrajectoryEntropyWrapper,
+    make_env,
+    paper_alpha,
+    select_mujoco_gl,
+)
 
 
 @pytest.mark.parametrize("name", sorted(PAPER_DMC_TASKS))
@@ -20,10 +28,26 @@ def test_every_paper_dmc_task_builds_with_the_documented_dims(name):
     assert obs.dtype == np.float32 and np.isfinite(obs).all() and np.isfinite(reward)
 
 
-def test_paper_alpha_per_task():
-    assert paper_alpha("dm_control/walker-walk-v0") == 1e-4
+def test_paper_alpha_per_task(monkeypatch):
+    assert paper_alpha("dm_control/walker-walk-v0") == paper_alpha("walker-walk") == 1e-4
     assert paper_alpha("dm_control/cheetah-run-v0") == 1e-5
     assert {t.alpha for n, t in PAPER_DMC_TASKS.items() if n != "walker-walk"} == {1e-5}
+    assert paper_alpha("terl/H1Walk-v0") == paper_alpha("HalfCheetah-v5") == 1e-5
+    # The table is the one source: an entry changed there is what paper_alpha gives.
+    hopper = PAPER_DMC_TASKS["hopper-stand"]
+    monkeypatch.setitem(PAPER_DMC_TASKS, "hopper-stand", dataclasses.replace(hopper, alpha=3e-3))
+    assert paper_alpha(hopper.env_id) == paper_alpha("hopper-stand") == 3e-3
+
+
+def test_mujoco_gl_is_egl_without_a_display_unless_chosen(monkeypatch):
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.delenv("DISPLAY", raising=False)
+    assert select_mujoco_gl() == "egl"
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    assert select_mujoco_gl() == "osmesa"
+    monkeypatch.delenv("MUJOCO_GL")
+    monkeypatch.setenv("DISPLAY", ":0")
+    assert select_mujoco_gl() is None  # MuJoCo's default (GLFW) on a display
 
 
 def test_make_env_wraps_with_terl_and_keeps_raw_return_in_episode_statistics():

@@ -241,6 +241,47 @@ def test_shipped_sweep_files_parse():
     assert paper.evaluation.perturbations["obs_noise"] == (0.02, 0.04, 0.06, 0.08, 0.1)
     small = load_sweep(REPO / "sweeps" / "small.toml")
     assert len(small.runs()) == 8 and set(small.methods) == {"sac", "sac_terl"}
+    # Every flag they give, the scripts' own parsers (tyro) read.
+    for spec in (paper, small, load_sweep(REPO / "sweeps" / "study_walker.toml")):
+        spec.check_flags(REPO / "cleanrl_scripts")
+
+
+def test_flags_a_script_refuses_are_refused_before_any_run_starts(tmp_path, capsys):
+    extra = """
+        [variants.sac_alpha]
+        script = "sac"
+        args = { alpha = 0.0 }
+
+        [[override]]
+        methods = ["sac_terl"]
+        seeds = [2]
+        args = { bogus-flag = 3 }
+    """
+    methods = ("sac", "sac_terl", "sac_alpha")
+    path = tiny_sweep(tmp_path, methods=methods, seeds=(1, 2), extra=textwrap.dedent(extra))
+    spec = load_sweep(path)
+    with pytest.raises(ValueError) as refused:
+        run_sweep(spec, LocalBackend(1), progress=False)
+    message = str(refused.value)
+    scripts = REPO / "cleanrl_scripts"
+    assert message.startswith(f"{path}: {scripts / 'sac.py'} refuses the flags of ")
+    # A variant runs another script: sac.py has no --alpha. tyro's words, as plain text.
+    assert "cheetah-run__sac_alpha__seed1, cheetah-run__sac_alpha__seed2:" in message
+    assert "  Unrecognized options: --alpha, 0.0" in message
+    terl = scripts / "sac_terl.py"
+    assert f"{terl} refuses the flags of cheetah-run__sac_terl__seed2:" in message
+    assert "--bogus-flag, 3" in message and not {"╭", "│", "╰"} & set(message)
+    assert "cheetah-run__sac__seed" not in message and "sac_terl__seed1" not in message
+    assert not spec.output_dir.exists()  # nothing started, not even a state file
+    assert main(["sweep", "run", str(path), "--dry-run"]) == 2
+    assert "sac.py refuses the flags of" in capsys.readouterr().err
+
+    # A value the script does not offer is refused too; the variant's flags are now fine.
+    text = path.read_text().replace("alpha = 0.0", "").replace("bogus-flag = 3", "tau = 'x'")
+    path.write_text(text)
+    with pytest.raises(ValueError, match="cheetah-run__sac_terl__seed2:") as refused:
+        load_sweep(path).check_flags(scripts)
+    assert "--tau" in str(refused.value) and "sac_alpha" not in str(refused.value)
 
 
 def test_missing_scripts_folder_and_script_are_clear_errors(tmp_path, capsys):
@@ -447,6 +488,17 @@ FAKE_SCRIPTS = {
     "badflag": """
         sys.exit(2)
     """,
+    # tyro's usage error from a script the driver cannot check first (no Args under __main__).
+    "tyrousage": """
+        import dataclasses
+        import tyro
+
+        @dataclasses.dataclass
+        class Options:
+            output_dir: str = ""
+
+        tyro.cli(Options, args=["--bogus-flag", "3"], prog="tyrousage.py")
+    """,
 }
 
 
@@ -502,21 +554,16 @@ def test_failed_runs_are_recorded_and_retried_a_bounded_number_of_times(tmp_path
     assert state.job("runs", "cheetah-run__flaky__seed1")["status"] == "done"
 
 
-def test_an_unreadable_checkpoint_fails_at_once_and_usage_errors_read_as_text(tmp_path, capsys):
-    extra = """
-        [[override]]
-        seeds = [2]
-        args = { bogus-flag = 3 }
-    """
-    path = tiny_sweep(tmp_path, methods=("sac",), seeds=(1, 2), extra=textwrap.dedent(extra))
+def test_an_unreadable_checkpoint_fails_at_once(tmp_path, capsys):
+    path = tiny_sweep(tmp_path, methods=("sac",))
     path.write_text(path.read_text().replace("max_attempts = 2", "max_attempts = 3"))
     spec = load_sweep(path)
-    damaged, usage = (run.name for run in spec.runs())
+    (damaged,) = (run.name for run in spec.runs())
     checkpoint = spec.runs_dir / damaged / "checkpoint.pt"
     checkpoint.parent.mkdir(parents=True)
     checkpoint.write_bytes(b"PK\x03\x04" + bytes(200))  # the start of a torch file, cut off
-    result = run_sweep(spec, LocalBackend(2), progress=False)
-    assert sorted(result.failed) == [damaged, usage]
+    result = run_sweep(spec, LocalBackend(1), progress=False)
+    assert result.failed == [damaged]
     state = SweepState.load(spec.state_path)
 
     # The same checkpoint would fail every attempt (3 before): one, then the reason.
@@ -532,14 +579,23 @@ def test_an_unreadable_checkpoint_fails_at_once_and_usage_errors_read_as_text(tm
     )
     assert "weights_only" not in record["attempts"][0]["error"]
     assert checkpoint.read_bytes() == b"PK\x03\x04" + bytes(200)  # kept for whoever looks
+    assert main(["sweep", "status", str(path)]) == 0
+    assert f"{damaged}: failed, 1 failed attempt(s): {reason}" in capsys.readouterr().out
 
-    # tyro's usage error, drawn in a box, is kept (and shown) as its text.
-    error = state.job("runs", usage)["attempts"][0]["error"]
-    assert error.splitlines()[-1] == "Unrecognized options: --bogus-flag, 3"
-    assert not {"╭", "│", "╰"} & set(error)
+
+def test_usage_errors_of_a_script_checked_only_when_it_runs_read_as_text(tmp_path, capsys):
+    scripts = fake_scripts(tmp_path / "scripts")
+    path = tiny_sweep(tmp_path, methods=("tyrousage",))
+    spec = dataclasses.replace(load_sweep(path), scripts_dir=scripts)
+    (usage,) = (run.name for run in spec.runs())
+    assert run_sweep(spec, LocalBackend(1), progress=False).failed == [usage]
+    # tyro's usage error, drawn in a box, is kept (and shown) as its text; no retry.
+    (attempt,) = SweepState.load(spec.state_path).job("runs", usage)["attempts"]
+    assert attempt["returncode"] == 2
+    assert attempt["error"].splitlines()[-1] == "Unrecognized options: --bogus-flag, 3"
+    assert not {"╭", "│", "╰"} & set(attempt["error"])
     assert main(["sweep", "status", str(path)]) == 0
     out = capsys.readouterr().out
-    assert f"{damaged}: failed, 1 failed attempt(s): {reason}" in out
     assert f"{usage}: failed, 1 failed attempt(s): Unrecognized options: --bogus-flag, 3" in out
 
 

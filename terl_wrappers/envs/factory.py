@@ -12,12 +12,6 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from terl_wrappers.wrappers.trajectory_entropy import TrajectoryEntropyWrapper
-
-# Headless machines have no display for GLFW: render with EGL unless the user chose a backend.
-if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
-    os.environ["MUJOCO_GL"] = "egl"
-
 DMC_PREFIX = "dm_control/"
 
 
@@ -47,10 +41,26 @@ PAPER_DMC_TASKS: dict[str, TaskInfo] = {
 }
 """The paper's five DeepMind Control tasks by short name, with their sizes and alpha."""
 
+OTHER_TASKS_ALPHA = 1e-5
+"""The alpha of a task outside :data:`PAPER_DMC_TASKS`: the paper's on H1 walk, its sixth task
+(and on every task but walker-walk)."""
+
 
 def paper_alpha(env_id: str) -> float:
-    """The paper's alpha for a task id: 1e-4 on walker-walk, 1e-5 on every other task."""
-    return 1e-4 if "walker-walk" in env_id else 1e-5
+    """The paper's alpha for a task: its entry in :data:`PAPER_DMC_TASKS`, else 1e-5.
+
+    Args:
+        env_id: A Gymnasium id (``dm_control/walker-walk-v0``) or a short name of the table
+            (``walker-walk``).
+
+    Example:
+        >>> paper_alpha("dm_control/walker-walk-v0"), paper_alpha("terl/H1Walk-v0")
+        (0.0001, 1e-05)
+    """
+    for name, task in PAPER_DMC_TASKS.items():
+        if env_id in (task.env_id, name):
+            return task.alpha
+    return OTHER_TASKS_ALPHA
 
 
 def register_dm_control() -> None:
@@ -138,6 +148,9 @@ def make_env(
     if record_statistics:
         env = gym.wrappers.RecordEpisodeStatistics(env)
     if terl_alpha is not None:
+        # Imported here: the wrapper brings torch, which the env alone does not need.
+        from terl_wrappers.wrappers import TrajectoryEntropyWrapper
+
         env = TrajectoryEntropyWrapper(env, alpha=terl_alpha, **(terl_kwargs or {}))
     if seed is not None:
         env.action_space.seed(seed)

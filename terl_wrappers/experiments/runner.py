@@ -7,22 +7,28 @@
 * any other run starts afresh (a folder left without a checkpoint is emptied first: it holds
   only logs of steps that a restart repeats).
 
-A job that fails is started again (resuming from its last checkpoint) until it has failed
-``max_attempts`` times; a usage error (exit status 2: a flag the script does not know) is not
-retried, and neither is a run whose resumed attempt failed on a checkpoint that cannot be read
-(corrupt, truncated, foreign): every attempt would fail the same way. Such a run fails at once
-with that reason, and its folder is kept as it is: the project writes checkpoints atomically, so
-an unreadable one was damaged or replaced from outside, and the hours of training it holds may
-still be recovered (another torch version, a backup); deleting the run's folder trains it from
-scratch. Every attempt, with the last lines of its output, is in the state file
+Before any job starts, each script's own parser reads the flags of its runs
+(:meth:`~terl_wrappers.experiments.spec.SweepSpec.check_flags`). A job that fails is started
+again (resuming from its last checkpoint) until it has failed ``max_attempts`` times; a usage
+error (exit status 2: a flag the script does not know, from a script that could not be checked
+before) is not retried, and neither is a run whose resumed attempt failed on a checkpoint that
+cannot be read (corrupt, truncated, foreign): every attempt would fail the same way. Such a run
+fails at once with that reason, and its folder is kept as it is: the project writes checkpoints
+atomically, so an unreadable one was damaged or replaced from outside, and the hours of training
+it holds may still be recovered (another torch version, a backup); deleting the run's folder
+trains it from scratch. Every attempt, with the last lines of its output, is in the state file
 (:mod:`terl_wrappers.experiments.state`); a failed run stays in the grid as ``failed`` until a
 later ``run_sweep(..., retry_failed=True)`` gives it new attempts.
+
+:func:`plan_text`, :meth:`SweepResult.summary` and :func:`status_text` are what ``terl sweep
+run --dry-run``, ``terl sweep run`` and ``terl sweep status`` print.
 """
 
 from __future__ import annotations
 
 import datetime
 import os
+import shlex
 import shutil
 import sys
 from collections import deque
@@ -34,9 +40,10 @@ from typing import Any, Protocol
 
 from tqdm import tqdm
 
+from terl_wrappers.analysis.runs import method_label, task_name
 from terl_wrappers.experiments.backends import FORWARDED_ENV, Job, Outcome, find_scripts_dir
 from terl_wrappers.experiments.spec import RunSpec, SweepSpec
-from terl_wrappers.experiments.state import SweepState, driver_lock
+from terl_wrappers.experiments.state import STATUSES, SweepState, driver_lock
 from terl_wrappers.io import UnreadableFileError, load_torch_file
 
 #: Exit status of a command-line usage error (argparse and tyro); not worth retrying.
@@ -102,6 +109,18 @@ class SweepResult:
         """Whether no job failed for good."""
         return not self.failed
 
+    def summary(self, spec: SweepSpec) -> str:
+        """What ``terl sweep run`` prints at the end: counts, and the runs that failed."""
+        total = len(self.done) + len(self.skipped) + len(self.failed)
+        text = (
+            f"sweep {spec.name}: {len(self.done)} run(s) trained now, {len(self.skipped)} "
+            f"already done, {len(self.failed)} failed, of {total}; runs in {spec.runs_dir}"
+        )
+        if self.failed:
+            source = spec.source if spec.source is not None else "SWEEP_FILE"
+            text += f"\nfailed: {', '.join(self.failed)} (terl sweep status {source})"
+        return text
+
 
 def forwarded_env() -> dict[str, str]:
     """The driver's settings that every job needs too (rendering backend, offline Menagerie)."""
@@ -153,6 +172,30 @@ def run_job_plan(spec: SweepSpec, run: RunSpec, scripts_dir: Path) -> JobPlan:
         return None
 
     return JobPlan(job(False), lambda: (folder / SUMMARY).is_file(), prepare, hopeless=hopeless)
+
+
+def plan_text(spec: SweepSpec, scripts_dir: str | Path | None = None) -> str:
+    """Each run's command and whether it starts, resumes or is skipped (``--dry-run``).
+
+    Args:
+        spec: The sweep.
+        scripts_dir: The training scripts' folder (as in :func:`run_sweep`).
+
+    Raises:
+        FileNotFoundError: If the scripts folder, or a method's script, is missing.
+        ValueError: If a script refuses the flags of some runs.
+    """
+    folder = find_scripts_dir(scripts_dir if scripts_dir is not None else spec.scripts_dir)
+    plans = [(run, run_job_plan(spec, run, folder)) for run in spec.runs()]
+    spec.check_flags(folder)
+    lines = []
+    for run, plan in plans:
+        done = plan.is_done()
+        resumes = not done and (spec.runs_dir / run.name / CHECKPOINT).is_file()
+        note = "done, skipped" if done else ("resumes" if resumes else "starts")
+        command = plan.job.command() + ["--resume"] * resumes
+        lines += [f"# {run.name}: {note}", shlex.join(command)]
+    return "\n".join(lines)
 
 
 def run_jobs(
@@ -266,10 +309,12 @@ def run_sweep(
 
     Raises:
         FileNotFoundError: If the scripts folder, or a method's script, is missing.
+        ValueError: If a script refuses the flags of some runs (nothing has started).
         SweepError: If another driver works on the same output directory.
     """
     folder = find_scripts_dir(scripts_dir if scripts_dir is not None else spec.scripts_dir)
     plans = [run_job_plan(spec, run, folder) for run in spec.runs()]
+    spec.check_flags(folder)
     with driver_lock(spec.output_dir):
         state = SweepState.load(spec.state_path, sweep=spec.name)
         interrupted = state.mark_interrupted()
@@ -304,6 +349,22 @@ class RunStatus:
     """Wall time of its finished attempts."""
     settings_changed: bool
     """Its last attempt ran with other flags than the sweep file gives it now."""
+
+    def record(self) -> dict[str, Any]:
+        """The row as ``terl sweep status --json`` prints it (one JSON object per run)."""
+        return {
+            "run": self.run.name,
+            "method": self.run.method,
+            "env_id": self.run.env_id,
+            "seed": self.run.seed,
+            "status": self.status,
+            "attempts": self.attempts,
+            "failures": self.failures,
+            "error": self.error,
+            "evaluation": self.evaluation,
+            "seconds": self.seconds,
+            "settings_changed": self.settings_changed,
+        }
 
 
 def _seconds(attempts: Sequence[dict[str, Any]]) -> float:
@@ -344,3 +405,52 @@ def sweep_status(spec: SweepSpec, state: SweepState, *, driver_running: bool) ->
             )
         )
     return rows
+
+
+def status_text(spec: SweepSpec, rows: Sequence[RunStatus], *, driver_running: bool) -> str:
+    """What ``terl sweep status`` prints: counts, a done/seeds grid, changed flags, failures.
+
+    Args:
+        spec: The sweep.
+        rows: Its runs' statuses (:func:`sweep_status`).
+        driver_running: Whether a driver holds the sweep's output directory now.
+    """
+    counts = {s: sum(r.status == s for r in rows) for s in STATUSES}
+    evaluated = sum(r.evaluation == "done" for r in rows)
+    driver = "a driver is running" if driver_running else "no driver running"
+    lines = [
+        f"sweep {spec.name} ({spec.output_dir}, {driver}): {len(rows)} runs: "
+        + ", ".join(f"{n} {s}" for s, n in counts.items())
+        + f"; {evaluated} evaluated for the report"
+    ]
+    width = max(len(task_name(t)) for t in spec.tasks) + 2
+    header = "".join(f"{method_label(m):>12}" for m in spec.methods)
+    lines += ["", f"{'done/seeds':<{width}}{header}"]
+    for env_id in spec.tasks:
+        cells = []
+        for method in spec.methods:
+            of = [r for r in rows if r.run.env_id == env_id and r.run.method == method]
+            cells.append(f"{sum(r.status == 'done' for r in of)}/{len(of):<3}".rjust(12))
+        lines.append(f"{task_name(env_id):<{width}}{''.join(cells)}")
+    for done, note in (
+        (True, "are kept as they are (delete a run's folder to train it again)"),
+        (False, "continue with the new flags"),
+    ):
+        changed = [r.run.name for r in rows if r.settings_changed and (r.status == "done") == done]
+        if changed:
+            lines += [
+                "",
+                f"{len(changed)} {'finished' if done else 'unfinished'} run(s) last ran with "
+                f"other flags than the sweep file gives now and {note}: " + ", ".join(changed),
+            ]
+    troubled = [r for r in rows if r.failures and r.status != "done"]
+    if troubled:
+        lines += ["", "failures:"]
+    for row in troubled:
+        last = (row.error or "").strip().splitlines()
+        lines += [
+            f"  {row.run.name}: {row.status}, {row.failures} failed attempt(s): "
+            f"{last[-1] if last else ''}",
+            f"    log: {spec.logs_dir / (row.run.name + '.log')}",
+        ]
+    return "\n".join(lines)

@@ -40,21 +40,32 @@ lists -> several values. A flag's name may be written with dashes or underscores
 per table (``total_timesteps`` and ``total-timesteps`` together are refused). Seeds are >= 0.
 The sweep sets ``--env-id``, ``--seed``, ``--output-dir``, ``--run-name`` and ``--resume``
 itself, and ``--torch-threads`` (to ``resources.cpus``) unless ``[args]`` sets it.
+
+Whether a script accepts its runs' flags is the script's parser's to say: before a sweep runs,
+:meth:`SweepSpec.check_flags` has tyro read every run's command line with the script's own
+``Args`` (scripts laid out as ``cleanrl_scripts/`` are), so that an unknown flag, a value of the
+wrong type or a choice the script does not offer is refused before any run starts.
 """
 
 from __future__ import annotations
 
+import ast
+import contextlib
+import importlib.util
+import io
 import math
 import os
 import re
+import sys
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from terl_wrappers.analysis.robustness import PAPER_EPISODES, resolve_perturbations
 from terl_wrappers.analysis.runs import task_name
+from terl_wrappers.experiments.backends import readable_error
 
 #: Flags the sweep sets for every run; a sweep file may not set them.
 RESERVED_FLAGS: frozenset[str] = frozenset({"env-id", "seed", "output-dir", "run-name", "resume"})
@@ -168,7 +179,12 @@ def _flags(table: Any, where: str) -> dict[str, Any]:
 
 
 def flag_tokens(name: str, value: Any) -> list[str]:
-    """Command-line tokens of one flag (tyro's conventions).
+    """Command-line tokens of one flag, as tyro reads them.
+
+    tyro parses command lines but does not write them: these rules are the inverse of its
+    parsing for the values a TOML file holds. :meth:`SweepSpec.check_flags` has tyro read the
+    tokens back with each script's ``Args``, so that what a script would not read is refused
+    before any run starts.
 
     Example:
         >>> flag_tokens("alpha", 1e-05), flag_tokens("resume", True)
@@ -297,13 +313,16 @@ class RunSpec:
             self.name,
             "--no-progress",
         ]
-        args = dict(self.args)
-        args.setdefault("torch-threads", threads)
-        for name, value in args.items():
-            tokens += flag_tokens(name, value)
+        tokens += self.arg_tokens(threads)
         if resume:
             tokens.append("--resume")
         return tokens
+
+    def arg_tokens(self, threads: int) -> list[str]:
+        """The run's flags from the sweep file, and ``--torch-threads`` unless they set it."""
+        args = dict(self.args)
+        args.setdefault("torch-threads", threads)
+        return [token for name, value in args.items() for token in flag_tokens(name, value)]
 
 
 @dataclass(frozen=True)
@@ -386,6 +405,118 @@ class SweepSpec:
                     script = variant.script if variant is not None else ""
                     runs.append(RunSpec(method, env_id, seed, args, script))
         return runs
+
+    def check_flags(self, scripts_dir: Path) -> None:
+        """Have each script's own parser read the command lines of its runs, as it will.
+
+        A script whose flags are a class ``Args`` that it reads with ``tyro.cli(Args)`` under
+        ``if __name__ == "__main__":`` (``cleanrl_scripts/``, ``examples/sb3_study.py``) is
+        imported, and tyro parses each distinct command line of its runs with that class.
+        Other scripts read their flags when their runs start (a usage error fails a run at
+        once, without retries).
+
+        Args:
+            scripts_dir: The folder of the methods' scripts.
+
+        Raises:
+            FileNotFoundError: If a method's script is missing.
+            ValueError: If a script refuses the flags of some runs (tyro's message, the runs),
+                or a script that would check them cannot be imported.
+        """
+        groups: dict[str, dict[tuple[str, ...], list[RunSpec]]] = {}
+        for run in self.runs():
+            flags = tuple(run.arg_tokens(self.cpus))
+            groups.setdefault(run.script_name, {}).setdefault(flags, []).append(run)
+        problems = []
+        for script, by_flags in groups.items():
+            path = scripts_dir / f"{script}.py"
+            if not path.is_file():
+                raise FileNotFoundError(
+                    f"no script {path} (methods are the file names in {scripts_dir}, or "
+                    "[variants] of them)"
+                )
+            with _script_args(path) as args_class:
+                if args_class is None:
+                    continue
+                for runs in by_flags.values():
+                    command = runs[0].flags(self.runs_dir, resume=True, threads=self.cpus)
+                    error = _tyro_refusal(args_class, command, prog=path.name)
+                    if error is None:
+                        continue
+                    names = ", ".join(run.name for run in runs[:3])
+                    more = f" and {len(runs) - 3} more" if len(runs) > 3 else ""
+                    *hints, message = error.splitlines()  # tyro's message, then its hints
+                    indented = "\n".join(f"  {line}" for line in (message, *hints))
+                    problems.append(f"{path} refuses the flags of {names}{more}:\n{indented}")
+        if problems:
+            where = self.source if self.source is not None else f"sweep {self.name}"
+            raise ValueError(f"{where}: " + "\n".join(problems))
+
+
+def _reads_args_with_tyro(tree: ast.Module) -> bool:
+    """Whether a script defines ``Args`` and calls ``tyro.cli(Args)`` only when run."""
+    if not any(isinstance(node, ast.ClassDef) and node.name == "Args" for node in tree.body):
+        return False
+    return any(
+        isinstance(node, ast.If)
+        and ast.unparse(node.test) == "__name__ == '__main__'"
+        and any(
+            isinstance(call, ast.Call) and ast.unparse(call) == "tyro.cli(Args)"
+            for call in ast.walk(node)
+        )
+        for node in tree.body
+    )
+
+
+@contextlib.contextmanager
+def _script_args(path: Path) -> Iterator[type | None]:
+    """The ``Args`` class of a script that reads it with tyro (else ``None``), while in use."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    if not _reads_args_with_tyro(tree):
+        yield None
+        return
+    name = f"_terl_sweep_script_{path.stem}"
+    loader = importlib.util.spec_from_file_location(name, path)
+    if loader is None or loader.loader is None:
+        raise ValueError(f"cannot import {path} to check the flags of its runs")
+    module = importlib.util.module_from_spec(loader)
+    # As when it runs: its folder first on the path. dataclasses and tyro find the module's
+    # annotations through sys.modules.
+    sys.path.insert(0, str(path.parent))
+    sys.modules[name] = module
+    try:
+        try:
+            loader.loader.exec_module(module)
+        except Exception as err:
+            raise ValueError(
+                f"cannot import {path} to check the flags of its runs: {type(err).__name__}: {err}"
+            ) from err
+        yield module.Args
+    finally:
+        sys.modules.pop(name, None)
+        sys.path.remove(str(path.parent))
+
+
+class _Utf8Capture(io.StringIO):
+    """Captured text that takes UTF-8: tyro then draws the box that :func:`readable_error` reads
+    (as in a run's log), whatever the driver's own stdout is."""
+
+    encoding = "utf-8"
+
+
+def _tyro_refusal(args_class: type, command: list[str], prog: str) -> str | None:
+    """tyro's error for ``command`` read as ``args_class``, as plain text; ``None`` if none."""
+    import tyro
+
+    captured = _Utf8Capture()
+    try:
+        # tyro prints its (first) error to stderr, then exits with status 2.
+        with contextlib.redirect_stdout(captured), contextlib.redirect_stderr(captured):
+            tyro.cli(args_class, args=command, prog=prog)
+    except SystemExit as exit_:
+        if exit_.code not in (0, None):
+            return readable_error(captured.getvalue()).strip() or f"exit status {exit_.code}"
+    return None
 
 
 def _override(
