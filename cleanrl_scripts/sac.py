@@ -77,7 +77,7 @@ def main(args: Args) -> dict[str, float]:
 
     # ---- what a checkpoint holds: every module, optimizer and tensor, the replay and the RNGs.
     checkpoint = RunCheckpoint(
-        folder.checkpoint,
+        folder,
         args,
         stateful={
             "actor": actor,
@@ -93,8 +93,8 @@ def main(args: Args) -> dict[str, float]:
     )
 
     # ---- the loop: random actions until learning_starts, then the policy and one update per step.
-    start_step, episode = checkpoint.load() if args.resume else (0, 0)
-    log = RunLogger(folder, args, start_step, resumed=args.resume)
+    start_step, episode = checkpoint.load() if folder.resume else (0, 0)
+    log = RunLogger(folder, args, start_step)
     obs, _ = env.reset(seed=episode_seed(args.seed, episode))  # every episode has its own seed
     prev_action = np.zeros(action_dim, np.float32)
     episode_return, episode_length = 0.0, 0

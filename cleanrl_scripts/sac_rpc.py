@@ -60,6 +60,9 @@ class Args(SACArgs):
 
     latent_dim: int = 10
     """size of the latent z (RPC: 10)"""
+    rpc_hidden_dim: int = 256
+    """width of the encoder's and the latent model's two hidden layers (RPC: 256, whatever
+    --hidden-dim gives the actor and critics)"""
     latent_std_min: float = 0.1
     """smallest standard deviation of the encoder and the latent model"""
     latent_std_max: float = 10.0
@@ -75,8 +78,10 @@ class Args(SACArgs):
 
     def validate(self) -> None:
         super().validate()
-        if self.kl_budget < 0:
-            raise ValueError("--kl-budget must be >= 0")
+        if not (math.isfinite(self.kl_budget) and self.kl_budget >= 0):
+            raise ValueError(f"--kl-budget must be finite and >= 0, got {self.kl_budget}")
+        if self.rpc_hidden_dim < 1:
+            raise ValueError("--rpc-hidden-dim must be positive")
         if not 0 < self.lambda_init <= self.lambda_max:
             raise ValueError("need 0 < --lambda-init <= --lambda-max")
 
@@ -107,10 +112,10 @@ def main(args: Args) -> dict[str, float]:
 
     # ---- networks: stochastic encoder, latent model, linear actor head on z, twin critics on s.
     encoder = GaussianEncoder(
-        obs_dim, args.latent_dim, args.hidden_dim, args.latent_std_min, args.latent_std_max
+        obs_dim, args.latent_dim, args.rpc_hidden_dim, args.latent_std_min, args.latent_std_max
     ).to(device)
     latent_model = LatentModel(
-        args.latent_dim, action_dim, args.hidden_dim, args.latent_std_min, args.latent_std_max
+        args.latent_dim, action_dim, args.rpc_hidden_dim, args.latent_std_min, args.latent_std_max
     ).to(device)
     actor = SquashedGaussianActor(
         args.latent_dim,
@@ -145,7 +150,7 @@ def main(args: Args) -> dict[str, float]:
 
     # ---- what a checkpoint holds: every module, optimizer and tensor, the replay and the RNGs.
     checkpoint = RunCheckpoint(
-        folder.checkpoint,
+        folder,
         args,
         stateful={
             "encoder": encoder,
@@ -165,8 +170,8 @@ def main(args: Args) -> dict[str, float]:
     )
 
     # ---- the loop: act on a sampled z, store, one update per step after learning_starts.
-    start_step, episode = checkpoint.load() if args.resume else (0, 0)
-    log = RunLogger(folder, args, start_step, resumed=args.resume)
+    start_step, episode = checkpoint.load() if folder.resume else (0, 0)
+    log = RunLogger(folder, args, start_step)
     obs, _ = env.reset(seed=episode_seed(args.seed, episode))  # every episode has its own seed
     prev_action = np.zeros(action_dim, np.float32)
     episode_return, episode_length = 0.0, 0

@@ -69,6 +69,9 @@ class Args(SACArgs):
     """learning rate of the encoder and the action predictor"""
     latent_dim: int = 30
     """size of z = e(s)"""
+    terl_hidden_dim: int = 256
+    """width of the encoder's and the action predictor's two hidden layers (the paper: 256,
+    whatever --hidden-dim gives the actor and critics)"""
     predictor_log_std_min: float = -5.0
     """lower bound of the predictor's log std (bounds log q from above)"""
     predictor_log_std_max: float = 2.0
@@ -81,6 +84,11 @@ class Args(SACArgs):
     """with --autotune-alpha: the bits per step (-log2 q) to hold"""
     alpha_lr: float = 3e-4
     """with --autotune-alpha: learning rate of log alpha"""
+
+    def validate(self) -> None:
+        super().validate()
+        if self.terl_hidden_dim < 1:
+            raise ValueError("--terl-hidden-dim must be positive")
 
 
 def main(args: Args) -> dict[str, float]:
@@ -103,7 +111,7 @@ def main(args: Args) -> dict[str, float]:
             obs_dim=obs_dim,
             action_dim=action_dim,
             latent_dim=args.latent_dim,
-            hidden_dim=args.hidden_dim,
+            hidden_dim=args.terl_hidden_dim,
             log_std_min=args.predictor_log_std_min,
             log_std_max=args.predictor_log_std_max,
         )
@@ -144,7 +152,7 @@ def main(args: Args) -> dict[str, float]:
 
     # ---- what a checkpoint holds: every module, optimizer and tensor, the replay and the RNGs.
     checkpoint = RunCheckpoint(
-        folder.checkpoint,
+        folder,
         args,
         stateful={
             "model": model,
@@ -169,8 +177,8 @@ def main(args: Args) -> dict[str, float]:
         return float(-log_q.mean() / LOG_2)
 
     # ---- the loop: act on z, store (with a_{t-1}), one update per step after learning_starts.
-    start_step, episode = checkpoint.load() if args.resume else (0, 0)
-    log = RunLogger(folder, args, start_step, resumed=args.resume)
+    start_step, episode = checkpoint.load() if folder.resume else (0, 0)
+    log = RunLogger(folder, args, start_step)
     obs, _ = env.reset(seed=episode_seed(args.seed, episode))  # every episode has its own seed
     prev_action = np.zeros(action_dim, np.float32)
     episode_return, episode_length = 0.0, 0

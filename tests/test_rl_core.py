@@ -254,6 +254,8 @@ def test_run_checkpoint_round_trip_and_foreign_checkpoints(tmp_path):
     assert other_rng.random() == expected_draw.random()
     with pytest.raises(ValueError, match="another script"):
         load_checkpoint(path, stateful={"critic": net}, replay=rb, np_rng=rng)
+    with pytest.raises(ValueError, match="another script: it also holds"):
+        load_checkpoint(path, stateful={"net": net}, replay=rb, np_rng=rng)
     with pytest.raises(ValueError, match="not a terl-wrappers run checkpoint"):
         torch.save({"x": 1}, tmp_path / "x.pt")
         load_checkpoint(tmp_path / "x.pt", stateful={}, replay=rb, np_rng=rng)
@@ -335,3 +337,18 @@ def test_lean_adam_is_plain_adam_on_a_device_without_the_fused_kernel():
     assert not optimizer.fused_step
     assert not optimizer.defaults["fused"]
     assert LeanAdam([torch.nn.Parameter(torch.ones(2))]).fused_step
+
+
+def test_resume_conflicts_list_what_would_change_the_run_and_allow_the_rest():
+    import dataclasses
+
+    from terl_wrappers.rl import SACArgs
+
+    stored = {**dataclasses.asdict(SACArgs()), "fast_matmul": False}  # a field of an old version
+    given = SACArgs(
+        total_timesteps=10**6, log_every=5, eval_every=7, checkpoint_every=9, torch_threads=2,
+        progress=False, resume=True, batch_size=128, hidden_dim=1024,
+    )  # fmt: skip
+    assert given.resume_conflicts(stored) == ["--batch-size 256 -> 128", "--hidden-dim 256 -> 1024"]
+    del stored["hidden_dim"]  # a field the checkpoint's version did not have is not compared
+    assert given.resume_conflicts(stored) == ["--batch-size 256 -> 128"]

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -159,6 +161,108 @@ def test_run_folder_guards_against_overwrite_and_missing_checkpoints(tmp_path):
         script.main(script.Args(**tiny_args(tmp_path, env_id="CartPole-v1"), run_name="cp"))
     with pytest.raises(ValueError, match="learning-starts"):
         script.main(script.Args(**tiny_args(tmp_path, learning_starts=10), run_name="ls"))
+
+
+@pytest.mark.parametrize(
+    ("name", "override", "flag"),
+    [
+        ("sac", {"gamma": math.nan}, "--gamma"),
+        ("sac", {"gamma": math.inf}, "--gamma"),
+        ("sac", {"seed": -1}, "--seed"),
+        ("sac", {"init_temperature": 0.0}, "--init-temperature"),
+        ("sac", {"init_temperature": -0.1}, "--init-temperature"),
+        ("sac_rpc", {"kl_budget": math.nan}, "--kl-budget"),
+        ("sac_rpc", {"kl_budget": math.inf}, "--kl-budget"),
+    ],
+)
+def test_settings_that_cannot_work_are_refused_before_the_run_starts(
+    tmp_path, name, override, flag
+):
+    script = load_script(name)
+    with pytest.raises(ValueError, match=flag):
+        script.main(script.Args(**tiny_args(tmp_path), **override))
+    assert not any(tmp_path.iterdir())  # no run folder: nothing was started
+
+
+@pytest.mark.parametrize(
+    ("name", "part"), [("sac_terl", "entropy_model"), ("sac_rpc", "latent_model")]
+)
+def test_hidden_dim_leaves_the_methods_own_networks_at_256(tmp_path, name, part):
+    script = load_script(name)
+    args = tiny_args(tmp_path, total_timesteps=260, max_episode_steps=50, eval_episodes=1)
+    script.main(script.Args(**args, hidden_dim=32))
+    state = torch.load(tmp_path / f"cheetah-run__{name}__seed1" / "model.pt", weights_only=True)
+    assert state["actor_config"]["hidden_dim"] == 32
+    assert state["encoder"]["config"]["hidden_dim"] == 256
+    weights = [t for t in state["extra"][part].values() if t.ndim == 2]
+    assert weights and all(256 in w.shape and 32 not in w.shape for w in weights)
+
+
+def test_resume_refuses_settings_that_change_the_run_and_other_scripts_checkpoints(tmp_path):
+    script = load_script("sac")
+    args = tiny_args(tmp_path, total_timesteps=300, checkpoint_every=100, run_name="r")
+    script.main(script.Args(**args))  # its last checkpoint is at step 200
+    # Another task and batch size, which ran to the end before, mixing two runs silently.
+    changed = {**args, "env_id": "dm_control/walker-run-v0", "batch_size": 32}
+    with pytest.raises(ValueError, match="would change the run") as refused:
+        script.main(script.Args(**changed, resume=True))
+    assert "--env-id dm_control/cheetah-run-v0 -> dm_control/walker-run-v0" in str(refused.value)
+    assert "--batch-size 64 -> 32" in str(refused.value)
+    # Another script's checkpoint: TERL's networks would not fit (a tensor size mismatch),
+    # LZ-SAC's would, with the same entries (a silent resume).
+    for other in ("sac_terl", "sac_lzsac"):
+        other_script = load_script(other)
+        with pytest.raises(ValueError, match=r"written by another script \(sac\.py\)"):
+            other_script.main(other_script.Args(**args, resume=True))
+    # How long it runs and how often it logs, evaluates and checkpoints may change.
+    longer = {**args, "total_timesteps": 400, "log_every": 100, "eval_every": 200}
+    summary = script.main(script.Args(**{**longer, "checkpoint_every": 300}, resume=True))
+    assert summary["steps"] == 400
+    assert len(scalars(tmp_path / "r")["charts/episodic_return"]) == 4  # steps 100 to 400
+
+
+def test_a_run_killed_before_its_first_checkpoint_starts_again(tmp_path):
+    args = tiny_args(tmp_path, total_timesteps=300, checkpoint_every=10**6)
+    command = [sys.executable, str(SCRIPTS / "sac.py"), *cli(args), "--run-name", "killed"]
+    killed = subprocess.Popen(command, env={**os.environ, "PYTHONHASHSEED": "0"})
+    folder = tmp_path / "killed"
+    deadline = time.monotonic() + 300
+    while not any(folder.glob("events.out.tfevents.*")) and killed.poll() is None:
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    killed.send_signal(signal.SIGKILL)
+    killed.wait()
+    assert killed.returncode == -signal.SIGKILL, "the run ended before it could be killed"
+    assert not (folder / "checkpoint.pt").exists()
+    (folder / ".checkpoint.pt.k1ll3d.tmp").write_bytes(b"PK\x03\x04")  # a write cut short
+    shutil.copytree(folder, tmp_path / "killed_resumed")
+
+    script = load_script("sac")
+    for name, resume in (("killed", False), ("killed_resumed", True)):
+        summary = script.main(script.Args(**args, run_name=name, resume=resume))
+        run = tmp_path / name
+        assert summary["steps"] == 300
+        assert not list(run.glob(".*.tmp"))
+        assert len(list(run.glob("events.out.tfevents.*"))) == 1  # the killed run's are gone
+        assert len(scalars(run)["charts/episodic_return"]) == 3
+
+
+def test_a_run_folder_in_use_by_another_process_is_refused(tmp_path):
+    folder = tmp_path / "busy"
+    folder.mkdir()
+    hold = "import fcntl, sys, time; f = open(sys.argv[1], 'a'); fcntl.lockf(f, fcntl.LOCK_EX)"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", f"{hold}; print(flush=True); time.sleep(120)", folder / ".lock"],
+        stdout=subprocess.PIPE,
+    )
+    try:
+        holder.stdout.readline()  # the lock is held
+        script = load_script("sac")
+        with pytest.raises(RuntimeError, match="in use"):
+            script.main(script.Args(**tiny_args(tmp_path), run_name="busy"))
+    finally:
+        holder.kill()
+        holder.wait()
 
 
 def cli(args: dict) -> list[str]:

@@ -5,7 +5,6 @@ from terl_wrappers.rl.common import (
     ActionScaler,
     EvalResult,
     Policy,
-    RunCheckpoint,
     episode_seed,
     evaluate,
     load_checkpoint,
@@ -25,6 +24,7 @@ from terl_wrappers.rl.optim import LeanAdam, dual_step
 from terl_wrappers.rl.replay import Batch, ReplayBuffer
 from terl_wrappers.rl.run import (
     EVAL_SEED,
+    RunCheckpoint,
     RunFolder,
     RunLogger,
     finish,

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 
 @dataclass
@@ -43,7 +46,8 @@ class SACArgs:
     target_network_frequency: int = 2
     """update the target critics every this many steps"""
     hidden_dim: int = 256
-    """width of the actor's and critics' two hidden layers"""
+    """width of the actor's and critics' two hidden layers: 256 as in LZ-SAC's code and CleanRL;
+    the paper's base SAC code (pytorch_sac) uses 1024, about 10x the arithmetic on a CPU"""
     actor_log_std_min: float = -10.0
     """lower bound of the actor's log standard deviation"""
     actor_log_std_max: float = 2.0
@@ -70,6 +74,23 @@ class SACArgs:
     progress: bool = True
     """show a progress bar"""
 
+    RESUMABLE: ClassVar[frozenset[str]] = frozenset(
+        {
+            "total_timesteps",
+            "eval_every",
+            "checkpoint_every",
+            "log_every",
+            "progress",
+            "torch_threads",
+            "device",
+            "resume",
+            "output_dir",
+            "run_name",
+        }
+    )
+    """Fields ``--resume`` may change: how long, where and how visibly the run goes on, not
+    what it learns (every other field must match the checkpoint's)."""
+
     def validate(self) -> None:
         """Raise ValueError for settings that cannot work."""
         positive = (
@@ -87,6 +108,14 @@ class SACArgs:
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be positive")
+        if self.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {self.seed}")
+        if not 0 <= self.gamma <= 1:  # NaN fails too
+            raise ValueError(f"--gamma must be in [0, 1], got {self.gamma}")
+        if not (math.isfinite(self.init_temperature) and self.init_temperature > 0):
+            raise ValueError(
+                f"--init-temperature must be finite and > 0, got {self.init_temperature}"
+            )
         if self.learning_starts < self.batch_size:
             raise ValueError("--learning-starts must be at least --batch-size")
         if not 0 < self.tau <= 1:
@@ -98,3 +127,16 @@ class SACArgs:
         """``<task>__<script>__seed<seed>``, e.g. ``walker-walk__sac_terl__seed1``."""
         task = self.env_id.split("/")[-1].removesuffix("-v0")
         return f"{task}__{script}__seed{self.seed}"
+
+    def resume_conflicts(self, stored: dict[str, Any]) -> list[str]:
+        """The settings that differ from a checkpoint's ``stored`` arguments outside
+        :attr:`RESUMABLE`, each as ``--flag stored -> given``.
+
+        Fields that ``stored`` lacks or no longer exist (a checkpoint of an older version) are
+        not compared.
+        """
+        return [
+            f"--{name.replace('_', '-')} {stored[name]} -> {value}"
+            for name, value in dataclasses.asdict(self).items()
+            if name not in self.RESUMABLE and name in stored and stored[name] != value
+        ]

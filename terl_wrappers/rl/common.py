@@ -27,6 +27,7 @@ from terl_wrappers.entropy_model import (
     squash_log_std,
 )
 from terl_wrappers.io import atomic_torch_save, atomic_write, atomic_write_text, load_torch_file
+from terl_wrappers.rl.args import SACArgs
 from terl_wrappers.rl.networks import GaussianEncoder, SquashedGaussianActor
 from terl_wrappers.rl.replay import ReplayBuffer
 
@@ -326,6 +327,7 @@ def save_checkpoint(
     stateful: dict[str, Any],
     replay: ReplayBuffer,
     np_rng: np.random.Generator,
+    script: str | None = None,
 ) -> Path:
     """Write everything a resumed run needs, atomically.
 
@@ -333,11 +335,12 @@ def save_checkpoint(
         path: The checkpoint file.
         step: Env steps taken; the run resumes here.
         episode: Index of the next training episode (its reset seed follows from it).
-        args: The run's arguments (a dataclass), kept for reference.
+        args: The run's arguments (a dataclass), compared with a resumed run's.
         stateful: Named modules and optimizers (saved by ``state_dict()``) and tensors such as
             ``log_temperature`` (saved as values).
         replay: The replay buffer (its stored part and its sampler's RNG).
         np_rng: The script's NumPy generator; the torch (and CUDA) RNG states are saved too.
+        script: The name of the script that writes it, which :func:`load_checkpoint` checks.
     """
     state = {
         name: obj.detach().clone() if isinstance(obj, torch.Tensor) else obj.state_dict()
@@ -346,6 +349,7 @@ def save_checkpoint(
     return atomic_torch_save(
         {
             "format": CHECKPOINT_FORMAT,
+            "script": script,
             "step": step,
             "episode": episode,
             "args": dataclasses.asdict(args),
@@ -363,22 +367,50 @@ def load_checkpoint(
     stateful: dict[str, Any],
     replay: ReplayBuffer,
     np_rng: np.random.Generator,
+    script: str | None = None,
+    args: SACArgs | None = None,
 ) -> tuple[int, int]:
     """Restore what :func:`save_checkpoint` wrote into the same objects.
+
+    Nothing is restored unless the checkpoint fits: written by ``script``, with the same entries
+    as ``stateful``, and (given ``args``) with the same settings outside ``SACArgs.RESUMABLE``
+    and a step below ``args.total_timesteps``.
 
     Returns:
         ``(step, episode)`` to continue from.
 
     Raises:
         FileNotFoundError: If the file does not exist.
-        ValueError: If it is not a run checkpoint, or lacks one of ``stateful``'s entries.
+        ValueError: If it is not a run checkpoint, or does not fit (the message says how).
     """
     ckpt = load_torch_file(path, what="run checkpoint")
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path} is not a terl-wrappers run checkpoint")
+    writer = ckpt.get("script")  # None in checkpoints of older versions
+    if script is not None and writer is not None and writer != script:
+        raise ValueError(
+            f"{path} was written by another script ({writer}.py), not {script}.py: resume it "
+            f"with {writer}.py, or choose another --run-name / --output-dir"
+        )
     missing = sorted(set(stateful) - set(ckpt["state"]))
     if missing:
         raise ValueError(f"{path} was written by another script: it has no {missing}")
+    unknown = sorted(set(ckpt["state"]) - set(stateful))
+    if unknown:
+        raise ValueError(f"{path} was written by another script: it also holds {unknown}")
+    if args is not None:
+        conflicts = args.resume_conflicts(ckpt["args"])
+        if conflicts:
+            raise ValueError(
+                f"--resume: settings that would change the run differ from those in {path}:\n  "
+                + "\n  ".join(conflicts)
+                + "\nresume with the run's settings, or start another run (--run-name)"
+            )
+        if ckpt["step"] >= args.total_timesteps:
+            raise ValueError(
+                f"--resume: {path} is at step {ckpt['step']}, not below --total-timesteps "
+                f"{args.total_timesteps}; pass a larger --total-timesteps to continue"
+            )
     for name, obj in stateful.items():
         if isinstance(obj, torch.Tensor):
             with torch.no_grad():
@@ -388,62 +420,6 @@ def load_checkpoint(
     replay.load_state_dict(ckpt["replay"])
     _set_rng_state(ckpt["rng"], np_rng)
     return int(ckpt["step"]), int(ckpt["episode"])
-
-
-class RunCheckpoint:
-    """A run's checkpoint: :func:`save_checkpoint` and :func:`load_checkpoint` bound to its state.
-
-    Args:
-        path: The checkpoint file.
-        args: The run's arguments (a dataclass).
-        stateful: Named modules, optimizers and tensors (as for :func:`save_checkpoint`).
-        replay: The replay buffer.
-        np_rng: The script's NumPy generator.
-    """
-
-    def __init__(
-        self,
-        path: str | os.PathLike[str],
-        args: Any,
-        *,
-        stateful: dict[str, Any],
-        replay: ReplayBuffer,
-        np_rng: np.random.Generator,
-    ) -> None:
-        self.path = Path(path)
-        self.args = args
-        self.stateful = stateful
-        self.replay = replay
-        self.np_rng = np_rng
-
-    def save(self, step: int, episode: int) -> Path:
-        """Write the checkpoint of ``step`` env steps, before training episode ``episode``."""
-        return save_checkpoint(
-            self.path,
-            step=step,
-            episode=episode,
-            args=self.args,
-            stateful=self.stateful,
-            replay=self.replay,
-            np_rng=self.np_rng,
-        )
-
-    def load(self) -> tuple[int, int]:
-        """Restore the state; return ``(step, episode)`` to continue from.
-
-        Raises:
-            ValueError: As :func:`load_checkpoint`, or if the checkpoint's step is not below
-                ``args.total_timesteps``.
-        """
-        step, episode = load_checkpoint(
-            self.path, stateful=self.stateful, replay=self.replay, np_rng=self.np_rng
-        )
-        if step >= self.args.total_timesteps:
-            raise ValueError(
-                f"--resume: {self.path} is at step {step}, not below --total-timesteps "
-                f"{self.args.total_timesteps}; pass a larger --total-timesteps to continue"
-            )
-        return step, episode
 
 
 def write_summary(path: str | os.PathLike[str], summary: dict[str, Any]) -> Path:

@@ -6,9 +6,10 @@ None of it is algorithm: each script's own loop calls these once each (or once p
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import gymnasium as gym
 import numpy as np
@@ -18,7 +19,16 @@ from tqdm import tqdm
 
 from terl_wrappers.envs import make_env
 from terl_wrappers.rl.args import SACArgs
-from terl_wrappers.rl.common import ActionScaler, EvalResult, Policy, save_policy, write_summary
+from terl_wrappers.rl.common import (
+    ActionScaler,
+    EvalResult,
+    Policy,
+    load_checkpoint,
+    save_checkpoint,
+    save_policy,
+    write_summary,
+)
+from terl_wrappers.rl.replay import ReplayBuffer
 
 EVAL_SEED = 10**6
 """Reset seed of the first evaluation episode (the same episodes at every evaluation)."""
@@ -31,14 +41,24 @@ class RunFolder:
     * ``checkpoint.pt``: everything ``--resume`` needs, rewritten atomically;
     * ``model.pt``: the final policy (read by :func:`terl_wrappers.rl.load_policy`);
     * ``eval_trajectories.npz``: the final evaluation's states, actions and rewards;
-    * ``summary.json``: the final numbers.
+    * ``summary.json``: the final numbers;
+    * ``.lock``: held while a process runs the run, so that no second one starts or resumes it.
+
+    A folder with neither a checkpoint nor a summary holds what a run stopped before its first
+    checkpoint left (logs, partial outputs): starting it again, with or without ``--resume``,
+    clears those and trains from step 0. Temporary files of a write cut short by a kill are
+    removed at every start.
 
     Raises:
-        FileExistsError: If the folder holds a run and ``resume`` is not set.
-        FileNotFoundError: If ``resume`` is set and there is no checkpoint.
+        FileExistsError: If the folder holds a checkpoint or a finished run and ``resume`` is
+            not set.
+        FileNotFoundError: If ``resume`` is set and the folder holds no run.
+        RuntimeError: If another process holds the folder's lock.
 
     Attributes:
         path: The run's folder.
+        script: The name of the script that runs it.
+        resume: Whether the run continues from its checkpoint (``--resume`` and one is there).
         checkpoint: ``path / "checkpoint.pt"``.
         model: ``path / "model.pt"``.
         trajectories: ``path / "eval_trajectories.npz"``.
@@ -47,20 +67,54 @@ class RunFolder:
 
     def __init__(self, args: SACArgs, script: str) -> None:
         self.path = Path(args.output_dir) / (args.run_name or args.default_run_name(script))
+        self.script = script
         self.checkpoint = self.path / "checkpoint.pt"
         self.model = self.path / "model.pt"
         self.trajectories = self.path / "eval_trajectories.npz"
         self.summary = self.path / "summary.json"
-        if args.resume and not self.checkpoint.is_file():
-            raise FileNotFoundError(
-                f"--resume: no checkpoint at {self.checkpoint}; run without --resume to start"
-            )
-        if not args.resume and self.path.is_dir() and any(self.path.iterdir()):
+        no_checkpoint = (
+            f"--resume: no checkpoint at {self.checkpoint}; run without --resume to start"
+        )
+        if args.resume and not self.path.is_dir():
+            raise FileNotFoundError(no_checkpoint)
+        self.path.mkdir(parents=True, exist_ok=True)
+        self._lock = _lock(self.path / ".lock")  # held while this object lives
+        outputs = (self.checkpoint, self.model, self.trajectories, self.summary)
+        for output in outputs:  # io.atomic_write's temporary files, left by a kill
+            for temporary in self.path.glob(f".{output.name}.*.tmp"):
+                temporary.unlink()
+        self.resume = args.resume and self.checkpoint.is_file()
+        if not self.resume and (self.checkpoint.is_file() or self.summary.is_file()):
+            if args.resume:  # a finished run that wrote no checkpoint
+                raise FileNotFoundError(no_checkpoint)
             raise FileExistsError(
                 f"{self.path} already holds a run: pass --resume to continue it, or choose "
                 "another --run-name / --output-dir"
             )
-        self.path.mkdir(parents=True, exist_ok=True)
+        if args.resume and not self.resume:
+            print(f"--resume: {self.path} has no checkpoint yet: starting the run from step 0")
+        if not self.resume:  # clear what a run stopped before its first checkpoint left
+            logs = self.path.glob("events.out.tfevents.*")
+            for leftover in [*logs, self.model, self.trajectories]:
+                leftover.unlink(missing_ok=True)
+
+
+def _lock(path: Path) -> TextIO:
+    """Hold an exclusive lock on ``path`` until the returned file closes (or the process ends).
+
+    Raises:
+        RuntimeError: If another process holds it.
+    """
+    handle = path.open("a")
+    try:
+        fcntl.lockf(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.close()
+        raise RuntimeError(
+            f"{path.parent} is in use: another process runs this run. Wait for it to end, or "
+            "choose another --run-name / --output-dir"
+        ) from None
+    return handle
 
 
 def setup_torch(args: SACArgs) -> torch.device:
@@ -95,6 +149,64 @@ def make_envs(args: SACArgs) -> tuple[gym.Env[Any, Any], gym.Env[Any, Any], Acti
     return env, eval_env, ActionScaler(env.action_space)
 
 
+class RunCheckpoint:
+    """A run's checkpoint: :func:`~terl_wrappers.rl.save_checkpoint` and
+    :func:`~terl_wrappers.rl.load_checkpoint` bound to its folder, arguments and state.
+
+    Args:
+        folder: The run folder (the file, and the script that writes it).
+        args: The run's arguments, stored and, on resume, compared with the stored ones.
+        stateful: Named modules, optimizers and tensors (as for ``save_checkpoint``).
+        replay: The replay buffer.
+        np_rng: The script's NumPy generator.
+    """
+
+    def __init__(
+        self,
+        folder: RunFolder,
+        args: SACArgs,
+        *,
+        stateful: dict[str, Any],
+        replay: ReplayBuffer,
+        np_rng: np.random.Generator,
+    ) -> None:
+        self.folder = folder
+        self.args = args
+        self.stateful = stateful
+        self.replay = replay
+        self.np_rng = np_rng
+
+    def save(self, step: int, episode: int) -> Path:
+        """Write the checkpoint of ``step`` env steps, before training episode ``episode``."""
+        return save_checkpoint(
+            self.folder.checkpoint,
+            step=step,
+            episode=episode,
+            args=self.args,
+            stateful=self.stateful,
+            replay=self.replay,
+            np_rng=self.np_rng,
+            script=self.folder.script,
+        )
+
+    def load(self) -> tuple[int, int]:
+        """Restore the state; return ``(step, episode)`` to continue from.
+
+        Raises:
+            ValueError: If the checkpoint is another script's, was written with settings that
+                would change the run, or is not below ``--total-timesteps`` (the message lists
+                the differences).
+        """
+        return load_checkpoint(
+            self.folder.checkpoint,
+            stateful=self.stateful,
+            replay=self.replay,
+            np_rng=self.np_rng,
+            script=self.folder.script,
+            args=self.args,
+        )
+
+
 class RunLogger:
     """TensorBoard scalars, the progress bar and steps per second.
 
@@ -108,11 +220,11 @@ class RunLogger:
         last_eval: Mean return of the last evaluation (NaN before the first).
     """
 
-    def __init__(self, folder: RunFolder, args: SACArgs, start_step: int, resumed: bool) -> None:
+    def __init__(self, folder: RunFolder, args: SACArgs, start_step: int) -> None:
         self.writer = SummaryWriter(
-            str(folder.path), purge_step=start_step + 1 if resumed else None
+            str(folder.path), purge_step=start_step + 1 if folder.resume else None
         )
-        if not resumed:
+        if not folder.resume:
             table = "\n".join(f"|{k}|{v}|" for k, v in dataclasses.asdict(args).items())
             self.writer.add_text("hyperparameters", f"|param|value|\n|-|-|\n{table}")
         self.progress = tqdm(
