@@ -159,6 +159,13 @@ class RunCheckpoint:
         stateful: Named modules, optimizers and tensors (as for ``save_checkpoint``).
         replay: The replay buffer.
         np_rng: The script's NumPy generator.
+
+    Attributes:
+        folder: The run folder, as given.
+        args: The run's arguments, as given.
+        stateful: The checkpointed modules, optimizers and tensors, as given.
+        replay: The replay buffer, as given.
+        np_rng: The script's NumPy generator, as given.
     """
 
     def __init__(
