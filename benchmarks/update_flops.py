@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from terl_wrappers.entropy_model import mlp
+from terl_wrappers.layers import mlp
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = ("sac.py", "sac_terl.py", "sac_lzsac.py", "sac_rpc.py")

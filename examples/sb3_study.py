@@ -42,13 +42,13 @@ from torch.utils.tensorboard import SummaryWriter
 from terl_wrappers import TrajectoryEntropyWrapper, make_env
 from terl_wrappers.rl import (
     EVAL_SEED,
-    ActionScaler,
     Policy,
     SquashedGaussianActor,
     evaluate,
     save_policy,
     write_summary,
 )
+from terl_wrappers.spaces import ActionNormalizer
 
 CHECKPOINT_DIR = "sb3_checkpoint"
 
@@ -132,7 +132,7 @@ class EvaluateAndCheckpoint(BaseCallback):
         super().__init__()
         self.args, self.folder, self.terl = args, folder, terl
         self.eval_env = make_env(args.env_id, **episode_limit(args))
-        self.scaler = ActionScaler(self.eval_env.action_space)
+        self.scaler = ActionNormalizer(self.eval_env.action_space)
         self.writer = SummaryWriter(str(folder))
         self.result = None
 

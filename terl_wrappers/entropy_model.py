@@ -3,8 +3,9 @@
 TERL (You, Wang and Liu) bounds the entropy of an action trajectory given the state trajectory,
 ``H(a_{1:T-1} | z_{1:T})``, from above by ``-E[sum_t log q(a_t | z_t, z_{t+1}, a_{t-1})]``, where
 ``z = e(s)`` is a learned encoder and ``q`` a learned action predictor. This module holds both
-networks, the log-likelihood, its training loss and a bits-per-step view. The wrapper and
-``cleanrl_scripts/sac_terl.py`` both use it, so the model is written once.
+networks (built from the generic pieces of :mod:`terl_wrappers.layers`), the log-likelihood,
+its training loss and a bits-per-step view. The wrapper and ``cleanrl_scripts/sac_terl.py`` both
+use it, so the model is written once.
 
 Actions are expected in the normalized range ``[-1, 1]`` (see
 :class:`terl_wrappers.spaces.ActionNormalizer`); at the first step of an episode the predictor is
@@ -13,19 +14,25 @@ given a zero previous action.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from typing import TypeVar
 
 import numpy as np
 import torch
 from torch import nn
 
+from terl_wrappers.layers import (
+    HALF_LOG_2PI,
+    gaussian_log_prob,
+    linear_layers,
+    mlp,
+    mlp_forward_numpy,
+    mlp_forward_numpy_batch,
+    squash_log_std,
+)
+
 LOG_2 = math.log(2.0)
-_ArrayOrTensor = TypeVar("_ArrayOrTensor", np.ndarray, torch.Tensor)
-_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
 @dataclass(frozen=True)
@@ -71,33 +78,6 @@ class EntropyModelConfig:
     def to_dict(self) -> dict[str, int | float]:
         """The configuration as plain Python values (for checkpoints)."""
         return asdict(self)
-
-
-def mlp(in_dim: int, hidden_dim: int, out_dim: int, num_layers: int) -> nn.Sequential:
-    """A ReLU MLP with ``num_layers`` linear layers and orthogonal initialization.
-
-    Orthogonal weights and zero biases follow the SAC code base the paper builds on.
-    """
-    dims = [in_dim] + [hidden_dim] * (num_layers - 1) + [out_dim]
-    layers: list[nn.Module] = []
-    for i, (d_in, d_out) in enumerate(itertools.pairwise(dims)):
-        linear = nn.Linear(d_in, d_out)
-        nn.init.orthogonal_(linear.weight)
-        nn.init.zeros_(linear.bias)
-        layers.append(linear)
-        if i < num_layers - 1:
-            layers.append(nn.ReLU(inplace=True))
-    return nn.Sequential(*layers)
-
-
-def squash_log_std(raw: _ArrayOrTensor, low: float, high: float) -> _ArrayOrTensor:
-    """Map an unbounded network output smoothly into ``[low, high]`` (tanh, as pytorch_sac).
-
-    Takes a tensor or, for the NumPy inference paths, an array.
-    """
-    tanh = np.tanh if isinstance(raw, np.ndarray) else torch.tanh
-    half_range = 0.5 * (high - low)
-    return (low + half_range) + half_range * tanh(raw)
 
 
 class TrajectoryEntropyModel(nn.Module):
@@ -197,14 +177,6 @@ class TrajectoryEntropyModel(nn.Module):
         return -self.log_prob(obs, action, next_obs, prev_action) / LOG_2
 
 
-def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
-    """Diagonal Gaussian log density summed over the last dimension."""
-    z = (x - mean) * torch.exp(-log_std)
-    # -(0.5 z^2 + log_std) per dimension; the constant is added once, after the sum.
-    per_dim = torch.addcmul(log_std, z, z, value=0.5)
-    return torch.rsub(per_dim.sum(dim=-1), -x.shape[-1] * _HALF_LOG_2PI)
-
-
 class NumpyEntropyModel:
     """Single-sample inference for a :class:`TrajectoryEntropyModel` in NumPy.
 
@@ -235,8 +207,8 @@ class NumpyEntropyModel:
 
     def refresh(self) -> None:
         """Take the model's current weights (needed only when not :attr:`shares_memory`)."""
-        self._encoder = _linear_layers(self._model.encoder)
-        self._predictor = _linear_layers(self._model.predictor)
+        self._encoder = linear_layers(self._model.encoder)
+        self._predictor = linear_layers(self._model.predictor)
 
     def encode(self, obs: np.ndarray) -> np.ndarray:
         """``z = e(s)`` of one flat float32 observation."""
@@ -251,7 +223,7 @@ class NumpyEntropyModel:
         mean, raw = out[:a], out[a:]
         log_std = squash_log_std(raw, self._config.log_std_min, self._config.log_std_max)
         scaled = (action - mean) * np.exp(-log_std)
-        return float(-0.5 * scaled.dot(scaled) - log_std.sum() - a * _HALF_LOG_2PI)
+        return float(-0.5 * scaled.dot(scaled) - log_std.sum() - a * HALF_LOG_2PI)
 
     def encode_batch(self, obs: np.ndarray) -> np.ndarray:
         """``z = e(s)`` of a batch of flat float32 observations ``(B, obs_dim)``, one pass.
@@ -259,7 +231,7 @@ class NumpyEntropyModel:
         Meant for the small batches of a vector step (one row per sub-environment); large
         batches are faster through the torch model, whose threads torch controls.
         """
-        return _forward_batch(self._encoder, obs)
+        return mlp_forward_numpy_batch(self._encoder, obs)
 
     def log_prob_batch(
         self, z: np.ndarray, action: np.ndarray, next_z: np.ndarray, prev_action: np.ndarray
@@ -279,66 +251,13 @@ class NumpyEntropyModel:
             True
         """
         inputs = np.concatenate((z, next_z, prev_action), axis=1)
-        out = _forward_batch(self._predictor, inputs)
+        out = mlp_forward_numpy_batch(self._predictor, inputs)
         a = self._config.action_dim
         mean, raw = out[:, :a], out[:, a:]
         log_std = squash_log_std(raw, self._config.log_std_min, self._config.log_std_max)
         scaled = (action - mean) * np.exp(-log_std)
         log_prob = -0.5 * np.einsum("ij,ij->i", scaled, scaled) - log_std.sum(axis=1)
-        return log_prob.astype(np.float64) - a * _HALF_LOG_2PI
-
-
-def _linear_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
-    return [
-        (m.weight.detach().cpu().numpy(), m.bias.detach().cpu().numpy())
-        for m in net
-        if isinstance(m, nn.Linear)
-    ]
-
-
-def mlp_views(net: nn.Module) -> list[tuple[np.ndarray, np.ndarray]] | None:
-    """NumPy views of the ``(weight, bias)`` of each layer of a ReLU MLP as :func:`mlp` builds it.
-
-    The views share memory with the parameters, so optimizer steps show through. ``None`` where
-    that cannot hold or the module is something else: parameters off the CPU or not float32, or
-    another architecture.
-    """
-    if type(net) is not nn.Sequential or len(net) % 2 == 0:
-        return None
-    for i, module in enumerate(net):
-        expected = nn.Linear if i % 2 == 0 else nn.ReLU
-        if type(module) is not expected:
-            return None
-        if expected is nn.Linear:
-            weight, bias = module.weight, module.bias
-            if bias is None or any(
-                t.device.type != "cpu" or t.dtype != torch.float32 for t in (weight, bias)
-            ):
-                return None
-    return _linear_layers(net)  # on the CPU, these arrays are views
-
-
-def mlp_forward_numpy(layers: Sequence[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
-    """One input vector through ReLU layers given as NumPy ``(weight, bias)`` pairs."""
-    last = len(layers) - 1
-    for i, (weight, bias) in enumerate(layers):
-        x = weight @ x + bias
-        if i < last:
-            np.maximum(x, 0.0, out=x)
-    return x
-
-
-def _forward_batch(layers: Sequence[tuple[np.ndarray, np.ndarray]], x: np.ndarray) -> np.ndarray:
-    # Features-by-batch layout: ``weight @ h`` reads the weights as stored. ``x @ weight.T`` on
-    # the transposed view is several times slower for small batches with OpenBLAS.
-    h = np.ascontiguousarray(x.T)
-    last = len(layers) - 1
-    for i, (weight, bias) in enumerate(layers):
-        h = weight @ h
-        h += bias[:, None]
-        if i < last:
-            np.maximum(h, 0.0, out=h)
-    return h.T
+        return log_prob.astype(np.float64) - a * HALF_LOG_2PI
 
 
 @torch.no_grad()

@@ -1,4 +1,4 @@
-"""Fast flattening of observations and normalization of actions for the entropy model."""
+"""Fast flattening of observations, and the scaling of actions between a Box and ``[-1, 1]``."""
 
 from __future__ import annotations
 
@@ -95,15 +95,28 @@ class ObservationFlattener:
 
 
 class ActionNormalizer:
-    """Maps actions of a Box space onto ``[-1, 1]`` per dimension, clipped.
+    """Maps actions of a Box space onto ``[-1, 1]`` per dimension and back.
 
-    Dimensions with an infinite bound cannot be rescaled and pass through unchanged (unclipped).
+    The one action scaling of the package: the wrapper normalizes the actions it scores
+    (:meth:`__call__`, :meth:`batch`), the training scripts map their policies' ``[-1, 1]``
+    actions onto the env's bounds (:meth:`to_env`) and normalize recorded ones
+    (:meth:`to_normalized`). Normalized actions are clipped to ``[-1, 1]``; a dimension with an
+    infinite bound, or with a single admissible value, cannot be rescaled and passes through
+    unchanged (unclipped).
 
     Args:
         space: The action space; must be a :class:`gymnasium.spaces.Box`.
+        require_bounds: Refuse a space with an infinite bound. A policy squashed by tanh needs
+            this: its ``[-1, 1]`` cannot be mapped onto an infinite range.
 
     Raises:
         TypeError: If the space is not a Box.
+        ValueError: If ``require_bounds`` and a bound is infinite.
+
+    Attributes:
+        dim: Number of action values (the product of the space's shape).
+        shape: The action space's shape, which :meth:`to_env` returns.
+        dtype: The action space's dtype, which :meth:`to_env` returns.
 
     Example:
         >>> import numpy as np
@@ -112,21 +125,32 @@ class ActionNormalizer:
         >>> normalize = ActionNormalizer(space)
         >>> normalize(np.array([0.75, -2.0]))
         array([ 0.5, -1. ], dtype=float32)
+        >>> normalize.to_env(np.array([0.5, -1.0]))
+        array([ 0.75, -2.  ])
     """
 
-    def __init__(self, space: gym.Space[Any]) -> None:
+    def __init__(self, space: gym.Space[Any], *, require_bounds: bool = False) -> None:
         if not isinstance(space, spaces.Box):
-            raise TypeError(
-                f"TERL models continuous actions and needs a Box action space, got {space}"
-            )
+            raise TypeError(f"continuous actions need a Box action space, got {space}")
         low = space.low.astype(np.float64).reshape(-1)
         high = space.high.astype(np.float64).reshape(-1)
+        finite = np.isfinite(low) & np.isfinite(high)
+        if require_bounds and not finite.all():
+            raise ValueError(f"a tanh-squashed policy needs finite bounds, got {space}")
         self.dim = int(low.shape[0])
-        self._bounded = np.isfinite(low) & np.isfinite(high) & (high > low)
+        self.shape = space.shape
+        self.dtype = space.dtype
+        # Infinite bounds count as 0 (no inf - inf): those dimensions pass through.
+        low, high = np.where(finite, low, 0.0), np.where(finite, high, 0.0)
+        # float64 for to_env and to_normalized; a dimension with a single admissible value has
+        # half range 0, so to_env maps every action onto that value.
+        self._center64 = (high + low) / 2.0
+        self._half_range64 = np.where(finite, (high - low) / 2.0, 1.0)
+        # float32, the inverse precomputed, for the wrapper's per-step normalization.
+        self._bounded = finite & (high > low)
         self._all_bounded = bool(self._bounded.all())
-        center = np.where(self._bounded, (high + low) / 2.0, 0.0)
-        half_range = np.where(self._bounded, (high - low) / 2.0, 1.0)
-        self._center = center.astype(np.float32)
+        half_range = np.where(self._bounded, self._half_range64, 1.0)
+        self._center = np.where(self._bounded, self._center64, 0.0).astype(np.float32)
         self._inv_half_range = (1.0 / half_range).astype(np.float32)
 
     def __call__(self, action: Any) -> np.ndarray:
@@ -134,14 +158,33 @@ class ActionNormalizer:
         scaled = (np.asarray(action, dtype=np.float32).reshape(-1) - self._center) * (
             self._inv_half_range
         )
-        if self._all_bounded:
-            return np.clip(scaled, -1.0, 1.0, out=scaled)
-        return np.where(self._bounded, np.clip(scaled, -1.0, 1.0), scaled).astype(np.float32)
+        return self._clip(scaled)
 
     def batch(self, actions: Any) -> np.ndarray:
         """A batch of actions ``(B, *shape)`` as float32 rows ``(B, dim)`` in ``[-1, 1]``."""
         flat = np.asarray(actions, dtype=np.float32).reshape(-1, self.dim)
-        scaled = (flat - self._center) * self._inv_half_range
+        return self._clip((flat - self._center) * self._inv_half_range)
+
+    def to_normalized(self, action: Any) -> np.ndarray:
+        """The env's action as a float32 vector in ``[-1, 1]`` (bounded dimensions).
+
+        Computed in float64, as the scripts score recorded actions; :meth:`__call__`, the
+        wrapper's per-step map, computes the same in float32 (it can differ in the last bit).
+        """
+        flat = np.asarray(action, np.float64).reshape(-1)
+        if self._all_bounded:
+            scaled = (flat - self._center64) / self._half_range64
+            return np.clip(scaled, -1.0, 1.0).astype(np.float32)
+        scaled, b = flat.copy(), self._bounded
+        scaled[b] = np.clip((flat[b] - self._center64[b]) / self._half_range64[b], -1.0, 1.0)
+        return scaled.astype(np.float32)
+
+    def to_env(self, normalized: np.ndarray) -> np.ndarray:
+        """A normalized action as the env's action (its shape and dtype), computed in float64."""
+        action = self._center64 + self._half_range64 * np.asarray(normalized, np.float64)
+        return action.reshape(self.shape).astype(self.dtype)
+
+    def _clip(self, scaled: np.ndarray) -> np.ndarray:
         if self._all_bounded:
             return np.clip(scaled, -1.0, 1.0, out=scaled)
         return np.where(self._bounded, np.clip(scaled, -1.0, 1.0), scaled).astype(np.float32)

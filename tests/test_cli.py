@@ -18,13 +18,13 @@ from terl_wrappers.analysis import read_compression, read_results
 from terl_wrappers.analysis.tables import scores_from_runs, scores_table
 from terl_wrappers.cli import main
 from terl_wrappers.rl import (
-    ActionScaler,
     Policy,
     SquashedGaussianActor,
     evaluate,
     save_policy,
     write_summary,
 )
+from terl_wrappers.spaces import ActionNormalizer
 
 CHEETAH = "dm_control/cheetah-run-v0"
 
@@ -34,7 +34,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """``runs/`` as the training scripts write it: 2 methods x 2 seeds of untrained policies."""
     root = tmp_path_factory.mktemp("cli") / "runs"
     env = make_env(CHEETAH, max_episode_steps=20)
-    scaler = ActionScaler(env.action_space)
+    scaler = ActionNormalizer(env.action_space)
     for method in ("sac_terl", "sac"):
         for seed in (1, 2):
             torch.manual_seed(seed + 10 * (method == "sac"))

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -8,7 +9,6 @@ import torch
 from gymnasium import spaces
 
 from terl_wrappers.rl import (
-    ActionScaler,
     LeanAdam,
     Policy,
     ReplayBuffer,
@@ -19,6 +19,7 @@ from terl_wrappers.rl import (
     save_policy,
     soft_update,
 )
+from terl_wrappers.spaces import ActionNormalizer
 
 
 def test_twin_q_members_equal_plain_mlps_with_the_same_weights():
@@ -74,18 +75,33 @@ def test_squashed_gaussian_log_prob_matches_torch_tanh_transform():
     assert ((log_std >= -10) & (log_std <= 2)).all()
 
 
-def test_action_scaler_maps_asymmetric_bounds_and_rejects_unbounded_spaces():
+def test_action_normalizer_maps_asymmetric_bounds_and_rejects_unbounded_spaces():
     space = spaces.Box(np.array([-1.0, -0.8, 0.0]), np.array([1.0, 1.1, 4.0]), dtype=np.float32)
-    scaler = ActionScaler(space)
+    scaler = ActionNormalizer(space, require_bounds=True)
     np.testing.assert_allclose(scaler.to_env(-np.ones(3)), space.low)
     np.testing.assert_allclose(scaler.to_env(np.ones(3)), space.high)
     a = np.array([0.3, -0.2, 0.9], np.float32)
     np.testing.assert_allclose(scaler.to_normalized(scaler.to_env(a)), a, atol=1e-6)
+    # The wrapper's float32 map and the scripts' float64 one agree to float32 precision.
+    np.testing.assert_allclose(scaler(scaler.to_env(a)), a, atol=1e-6)
     assert scaler.to_env(a).dtype == np.float32
     with pytest.raises(ValueError, match="finite bounds"):
-        ActionScaler(spaces.Box(-np.inf, np.inf, (2,)))
+        ActionNormalizer(spaces.Box(-np.inf, np.inf, (2,)), require_bounds=True)
     with pytest.raises(TypeError, match="Box action space"):
-        ActionScaler(spaces.Discrete(3))
+        ActionNormalizer(spaces.Discrete(3))
+
+
+def test_action_normalizer_passes_through_dimensions_it_cannot_rescale():
+    low, high = np.array([-2, -np.inf, 3], np.float32), np.array([2, np.inf, 3], np.float32)
+    space = spaces.Box(low, high, dtype=np.float32)
+    normalizer = ActionNormalizer(space)  # without require_bounds, as the wrapper builds it
+    action = np.array([5.0, 7.0, 3.0], np.float32)
+    expected = np.array([1.0, 7.0, 3.0], np.float32)  # clipped, unbounded, a single value
+    np.testing.assert_array_equal(normalizer(action), expected)
+    np.testing.assert_array_equal(normalizer.to_normalized(action), expected)
+    np.testing.assert_array_equal(normalizer.batch(action[None]), expected[None])
+    # A dimension with a single admissible value gets it back from any normalized action.
+    np.testing.assert_array_equal(normalizer.to_env(np.array([0.5, 7.0, -1.0])), [1.0, 7.0, 3.0])
 
 
 def test_replay_buffer_wraps_around_and_round_trips_its_state():
@@ -163,6 +179,25 @@ def test_policy_file_round_trip_gives_identical_actions(tmp_path):
     with pytest.raises(ValueError, match="not a terl-wrappers policy file"):
         load_policy(tmp_path / "other.pt")
     assert math.isfinite(float(loaded.act(obs, deterministic=False)[0]))
+
+
+def test_a_policy_file_of_another_format_version_is_refused_by_name(tmp_path):
+    from terl_wrappers.rl.common import POLICY_VERSION
+
+    path = save_policy(
+        tmp_path / "model.pt", Policy(SquashedGaussianActor(3, 2)), algorithm="sac", env_id="x"
+    )
+    state = torch.load(path, weights_only=False)
+    assert state["version"] == POLICY_VERSION
+    for version in (POLICY_VERSION + 1, None):
+        state["version"] = version
+        torch.save(state, tmp_path / "other.pt")
+        message = (
+            f"{tmp_path / 'other.pt'} is a policy file of format version {version!r}; "
+            f"this terl-wrappers reads version {POLICY_VERSION}"
+        )
+        with pytest.raises(ValueError, match=re.escape(message)):
+            load_policy(tmp_path / "other.pt")
 
 
 def _terl_like_policy(seed: int) -> Policy:
@@ -259,6 +294,42 @@ def test_run_checkpoint_round_trip_and_foreign_checkpoints(tmp_path):
     with pytest.raises(ValueError, match="not a terl-wrappers run checkpoint"):
         torch.save({"x": 1}, tmp_path / "x.pt")
         load_checkpoint(tmp_path / "x.pt", stateful={}, replay=rb, np_rng=rng)
+
+
+def test_run_checkpoints_carry_a_version_and_those_written_before_it_load_as_version_1(tmp_path):
+    import dataclasses
+
+    from terl_wrappers.rl import load_checkpoint, save_checkpoint
+    from terl_wrappers.rl.common import CHECKPOINT_VERSION
+
+    @dataclasses.dataclass
+    class Args:
+        seed: int = 0
+
+    net, rb = torch.nn.Linear(2, 2), ReplayBuffer(obs_dim=2, action_dim=1, capacity=4)
+    rng = np.random.default_rng(0)
+    path = save_checkpoint(
+        tmp_path / "ckpt.pt", step=3, episode=1, args=Args(), stateful={"net": net},
+        replay=rb, np_rng=rng,
+    )  # fmt: skip
+    ckpt = torch.load(path, weights_only=False)
+    assert ckpt["version"] == CHECKPOINT_VERSION == 1
+    del ckpt["version"]  # the layout of the checkpoints written before versions were recorded
+    torch.save(ckpt, tmp_path / "unversioned.pt")
+    restored = torch.nn.Linear(2, 2)
+    step_episode = load_checkpoint(
+        tmp_path / "unversioned.pt", stateful={"net": restored}, replay=rb, np_rng=rng
+    )
+    assert step_episode == (3, 1)
+    torch.testing.assert_close(restored.weight, net.weight)
+    ckpt["version"] = CHECKPOINT_VERSION + 1
+    torch.save(ckpt, tmp_path / "newer.pt")
+    message = (
+        f"{tmp_path / 'newer.pt'} is a run checkpoint of format version "
+        f"{CHECKPOINT_VERSION + 1}; this terl-wrappers reads version {CHECKPOINT_VERSION}"
+    )
+    with pytest.raises(ValueError, match=re.escape(message)):
+        load_checkpoint(tmp_path / "newer.pt", stateful={"net": net}, replay=rb, np_rng=rng)
 
 
 def _adam_pair(seed: int) -> tuple[list[torch.nn.Module], list[torch.optim.Optimizer]]:

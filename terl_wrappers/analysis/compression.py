@@ -47,7 +47,8 @@ from terl_wrappers.analysis.runs import (
 from terl_wrappers.analysis.stats import CONFIDENCE, average_ci, mean_ci
 from terl_wrappers.envs import make_env
 from terl_wrappers.io import atomic_write_text, unreadable
-from terl_wrappers.rl.common import ActionScaler, Policy, evaluate, load_policy
+from terl_wrappers.rl.common import Policy, evaluate, load_policy
+from terl_wrappers.spaces import ActionNormalizer
 
 #: The paper's rounding (decimals) and compressor.
 PAPER_DECIMALS = 1
@@ -221,7 +222,7 @@ def _rollout(
     env = make_env(meta["env_id"], record_statistics=False, **kwargs)
     try:
         with torch_threads(1):
-            result = evaluate(policy, env, ActionScaler(env.action_space), episodes, seed=seed)
+            result = evaluate(policy, env, ActionNormalizer(env.action_space), episodes, seed=seed)
     finally:
         env.close()
     return result.states, result.actions, result.lengths

@@ -46,7 +46,7 @@ from terl_wrappers.entropy_model import (
 )
 from terl_wrappers.envs import make_env
 from terl_wrappers.io import UnreadableFileError, atomic_write_text, load_torch_file
-from terl_wrappers.rl.common import ActionScaler
+from terl_wrappers.spaces import ActionNormalizer
 
 #: The CSV's columns, in order.
 COLUMNS: tuple[str, ...] = ("run", "task", "method", "seed", "own_bits", "shared_bits", "steps")
@@ -126,7 +126,7 @@ def _read_episodes(run: RunInfo) -> Episodes:
     if not run.env_id:
         raise ValueError(f"{run.folder}: the run's task id is unknown (no summary.json)")
     env = make_env(run.env_id)
-    scaler = ActionScaler(env.action_space)
+    scaler = ActionNormalizer(env.action_space)
     env.close()
     normalized = np.stack([scaler.to_normalized(a) for a in actions]).astype(np.float32)
     return Episodes(states.astype(np.float32), normalized, lengths.astype(np.int64))

@@ -51,7 +51,8 @@ from terl_wrappers.analysis.runs import POLICY_FILE, RunInfo, find_runs, task_na
 from terl_wrappers.analysis.stats import CONFIDENCE, average_ci
 from terl_wrappers.envs import make_env
 from terl_wrappers.io import atomic_write_text
-from terl_wrappers.rl.common import ActionScaler, Policy, evaluate, load_policy
+from terl_wrappers.rl.common import Policy, evaluate, load_policy
+from terl_wrappers.spaces import ActionNormalizer
 from terl_wrappers.wrappers.perturbations import ActionNoise, MassScale, ObservationNoise
 
 MASS_SCALES: tuple[float, ...] = (0.5, 0.75, 1.25, 1.5)
@@ -467,7 +468,7 @@ def _evaluate_run(
     task = run.task if env_id is None else task_name(env_id)
     kwargs = {"max_episode_steps": max_episode_steps} if max_episode_steps else {}
     env = make_env(task_id, record_statistics=False, **kwargs)
-    scaler = ActionScaler(env.action_space)
+    scaler = ActionNormalizer(env.action_space)
     try:
         for perturbation, level in blocks:
             bar.set_postfix_str(f"{run.run} {perturbation}={level:g}", refresh=False)

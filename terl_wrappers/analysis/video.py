@@ -31,7 +31,8 @@ from terl_wrappers.analysis.runs import (
 )
 from terl_wrappers.envs import make_env
 from terl_wrappers.envs.factory import DMC_PREFIX
-from terl_wrappers.rl.common import ActionScaler, load_policy
+from terl_wrappers.rl.common import load_policy
+from terl_wrappers.spaces import ActionNormalizer
 
 #: Playback rate aimed at when ``every`` is not given: about this many frames per second.
 TARGET_FPS = 30.0
@@ -130,7 +131,7 @@ def render_rollout(
         dt = float(getattr(env.unwrapped, "dt", 0.0)) or 1.0 / env.metadata.get("render_fps", 30)
         if every is None:
             every = max(1, round(1.0 / dt / TARGET_FPS))
-        scaler = ActionScaler(env.action_space)
+        scaler = ActionNormalizer(env.action_space)
         obs, _ = env.reset(seed=seed)
         images, shown, total = [], [], 0.0
 

@@ -2,7 +2,6 @@
 
 from terl_wrappers.rl.args import SACArgs
 from terl_wrappers.rl.common import (
-    ActionScaler,
     EvalResult,
     Policy,
     episode_seed,
@@ -35,7 +34,6 @@ from terl_wrappers.rl.sequence_prior import CompressionCost
 
 __all__ = [
     "EVAL_SEED",
-    "ActionScaler",
     "Batch",
     "CompressionCost",
     "EvalResult",

@@ -1,4 +1,4 @@
-"""Plumbing the CleanRL-style scripts share: action scaling, policies, evaluation, checkpoints.
+"""Plumbing the CleanRL-style scripts share: policies, evaluation, checkpoints.
 
 No algorithm lives here: the losses, their update order and the environment loop are written out
 in each script, which calls these helpers.
@@ -16,63 +16,26 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from gymnasium import spaces
 from torch import nn
 
-from terl_wrappers.entropy_model import (
-    EntropyModelConfig,
-    mlp,
-    mlp_forward_numpy,
-    mlp_views,
-    squash_log_std,
-)
+from terl_wrappers.entropy_model import EntropyModelConfig
 from terl_wrappers.io import atomic_torch_save, atomic_write, atomic_write_text, load_torch_file
+from terl_wrappers.layers import mlp, mlp_forward_numpy, mlp_views, squash_log_std
 from terl_wrappers.rl.args import SACArgs
 from terl_wrappers.rl.networks import GaussianEncoder, SquashedGaussianActor
 from terl_wrappers.rl.replay import ReplayBuffer
+from terl_wrappers.spaces import ActionNormalizer
 
 POLICY_FORMAT = "terl-wrappers/policy"
+#: The layout of ``model.pt`` that :func:`load_policy` reads (every policy file has said 1).
+POLICY_VERSION = 1
 CHECKPOINT_FORMAT = "terl-wrappers/run-checkpoint"
+#: The layout of a run checkpoint that :func:`load_checkpoint` reads.
+CHECKPOINT_VERSION = 1
 
 _Layers = list[tuple[np.ndarray, np.ndarray]]
 _NumpyLayers = tuple[_Layers | None, _Layers]
 """The encoder's layers (``None``: no encoder) and the actor's, as NumPy views."""
-
-
-class ActionScaler:
-    """Maps the actor's ``[-1, 1]`` actions onto a Box with finite (possibly asymmetric) bounds.
-
-    Raises:
-        TypeError: If the space is not a Box.
-        ValueError: If a bound is infinite.
-
-    Attributes:
-        dim: Number of action values (the product of the space's shape).
-        shape: The action space's shape.
-        dtype: The action space's dtype, which :meth:`to_env` returns.
-    """
-
-    def __init__(self, space: gym.Space[Any]) -> None:
-        if not isinstance(space, spaces.Box):
-            raise TypeError(f"SAC needs a continuous Box action space, got {space}")
-        low, high = space.low.astype(np.float64), space.high.astype(np.float64)
-        if not (np.isfinite(low).all() and np.isfinite(high).all()):
-            raise ValueError(f"SAC squashes actions with tanh and needs finite bounds, got {space}")
-        self.dim = int(np.prod(space.shape))
-        self.shape = space.shape
-        self.dtype = space.dtype
-        self._center = (high + low) / 2
-        self._half_range = (high - low) / 2
-
-    def to_env(self, normalized: np.ndarray) -> np.ndarray:
-        """Normalized action -> the env's action (its shape and dtype)."""
-        action = self._center + self._half_range * np.asarray(normalized, np.float64)
-        return action.reshape(self.shape).astype(self.dtype)
-
-    def to_normalized(self, action: np.ndarray) -> np.ndarray:
-        """The env's action -> ``[-1, 1]`` float32, clipped."""
-        scaled = (np.asarray(action, np.float64).reshape(-1) - self._center) / self._half_range
-        return np.clip(scaled, -1.0, 1.0).astype(np.float32)
 
 
 def episode_seed(seed: int, episode: int) -> int:
@@ -161,6 +124,17 @@ class Policy(nn.Module):
         return layers
 
 
+def _check_version(
+    path: str | os.PathLike[str], version: object, what: str, supported: int
+) -> None:
+    """Refuse a file whose format version is not the one this code reads."""
+    if version != supported:
+        raise ValueError(
+            f"{path} is a {what} of format version {version!r}; this terl-wrappers reads "
+            f"version {supported}"
+        )
+
+
 def save_policy(
     path: str | os.PathLike[str],
     policy: Policy,
@@ -184,7 +158,7 @@ def save_policy(
     return atomic_torch_save(
         {
             "format": POLICY_FORMAT,
-            "version": 1,
+            "version": POLICY_VERSION,
             "algorithm": algorithm,
             "env_id": env_id,
             "actor_config": policy.actor.config,
@@ -215,11 +189,13 @@ def load_policy(path: str | os.PathLike[str]) -> tuple[Policy, dict[str, Any]]:
 
     Raises:
         FileNotFoundError: If the file does not exist.
-        ValueError: If it is not a policy file of this project.
+        ValueError: If it is not a policy file of this project, or one of another format
+            version (:data:`POLICY_VERSION` is the one read).
     """
     state = load_torch_file(path, what="policy file")
     if not isinstance(state, dict) or state.get("format") != POLICY_FORMAT:
         raise ValueError(f"{path} is not a terl-wrappers policy file (model.pt)")
+    _check_version(path, state.get("version"), "policy file", POLICY_VERSION)
     actor = SquashedGaussianActor(**state["actor_config"])
     actor.load_state_dict(state["actor"])
     encoder = None
@@ -270,7 +246,7 @@ class EvalResult:
 def evaluate(
     policy: Policy,
     env: gym.Env[Any, Any],
-    scaler: ActionScaler,
+    scaler: ActionNormalizer,
     episodes: int,
     seed: int,
     deterministic: bool = True,
@@ -349,6 +325,7 @@ def save_checkpoint(
     return atomic_torch_save(
         {
             "format": CHECKPOINT_FORMAT,
+            "version": CHECKPOINT_VERSION,
             "script": script,
             "step": step,
             "episode": episode,
@@ -381,11 +358,14 @@ def load_checkpoint(
 
     Raises:
         FileNotFoundError: If the file does not exist.
-        ValueError: If it is not a run checkpoint, or does not fit (the message says how).
+        ValueError: If it is not a run checkpoint, is one of another format version
+            (:data:`CHECKPOINT_VERSION` is the one read), or does not fit (the message says how).
     """
     ckpt = load_torch_file(path, what="run checkpoint")
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path} is not a terl-wrappers run checkpoint")
+    # Checkpoints written before versions were recorded have version 1's layout.
+    _check_version(path, ckpt.get("version", 1), "run checkpoint", CHECKPOINT_VERSION)
     writer = ckpt.get("script")  # None in checkpoints of older versions
     if script is not None and writer is not None and writer != script:
         raise ValueError(

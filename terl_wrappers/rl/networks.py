@@ -8,7 +8,7 @@ import math
 import torch
 from torch import nn
 
-from terl_wrappers.entropy_model import mlp, squash_log_std
+from terl_wrappers.layers import mlp, squash_log_std
 
 
 class SquashedGaussianActor(nn.Module):

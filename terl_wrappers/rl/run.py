@@ -20,7 +20,6 @@ from tqdm import tqdm
 from terl_wrappers.envs import make_env
 from terl_wrappers.rl.args import SACArgs
 from terl_wrappers.rl.common import (
-    ActionScaler,
     EvalResult,
     Policy,
     load_checkpoint,
@@ -29,6 +28,7 @@ from terl_wrappers.rl.common import (
     write_summary,
 )
 from terl_wrappers.rl.replay import ReplayBuffer
+from terl_wrappers.spaces import ActionNormalizer
 
 EVAL_SEED = 10**6
 """Reset seed of the first evaluation episode (the same episodes at every evaluation)."""
@@ -136,7 +136,7 @@ def setup_torch(args: SACArgs) -> torch.device:
     return device
 
 
-def make_envs(args: SACArgs) -> tuple[gym.Env[Any, Any], gym.Env[Any, Any], ActionScaler]:
+def make_envs(args: SACArgs) -> tuple[gym.Env[Any, Any], gym.Env[Any, Any], ActionNormalizer]:
     """The training env, a separate evaluation env, and the action scaler of ``args.env_id``.
 
     Raises:
@@ -146,7 +146,7 @@ def make_envs(args: SACArgs) -> tuple[gym.Env[Any, Any], gym.Env[Any, Any], Acti
     kwargs = {"max_episode_steps": args.max_episode_steps} if args.max_episode_steps else {}
     env = make_env(args.env_id, **kwargs)
     eval_env = make_env(args.env_id, **kwargs)
-    return env, eval_env, ActionScaler(env.action_space)
+    return env, eval_env, ActionNormalizer(env.action_space, require_bounds=True)
 
 
 class RunCheckpoint:
