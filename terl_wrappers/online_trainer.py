@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -35,46 +36,167 @@ def validate_alpha(alpha: float) -> float:
     return alpha
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class TrainingConfig:
-    """How the entropy model learns online.
+    """How the entropy model and the bonus weight alpha learn online.
 
-    Attributes:
-        learning_rate: Adam learning rate (the paper's TERL lr, 1e-4).
-        batch_size: Transitions per gradient update.
-        buffer_size: Transitions kept; the oldest are overwritten.
-        learning_starts: Transitions to collect before the first update.
-        train_every: One round of updates every this many stored transitions.
-        gradient_steps: Updates per round.
-        target_bits: If set, alpha becomes a dual variable that holds the model's bits per step
-            (``-log2 q`` of the sampled batches) at this target: after each update, alpha grows
-            while the bits exceed it and shrinks while they are below, within
-            :data:`ALPHA_BOUNDS`. ``None`` keeps alpha where it is set.
-        alpha_lr: Adam learning rate of ``log alpha`` under ``target_bits``.
+    Every field is checked when the config is made; ``device`` is kept as its string.
+
+    Example:
+        >>> from terl_wrappers.online_trainer import TrainingConfig
+        >>> TrainingConfig(alpha=1e-4, learning_starts=500).train_every
+        8
+        >>> TrainingConfig(batch_size=0)
+        Traceback (most recent call last):
+        ...
+        ValueError: batch_size must be a positive integer, got 0
     """
 
-    learning_rate: float = 1e-4
-    batch_size: int = 256
-    buffer_size: int = 100_000
-    learning_starts: int = 1_000
-    train_every: int = 8
-    gradient_steps: int = 1
+    alpha: float = 1e-5
+    """Weight of the bonus ``alpha * log q``; the paper grid-searched it per task (1e-4 on
+    walker-walk, 1e-5 elsewhere). ``0.0`` gives the raw reward while the model still trains.
+    With ``target_bits``, the starting value, which must then be positive."""
     target_bits: float | None = None
+    """Bits per step (``-log2 q`` of the sampled batches) for alpha to hold by dual ascent: after
+    each update alpha grows while the bits exceed the target and shrinks while they are below,
+    within :data:`ALPHA_BOUNDS`. ``None`` keeps alpha where it is set. Bits of continuous
+    actions are differential: a sharp predictor gives negative values (e.g. -5 on a
+    6-dimensional action)."""
     alpha_lr: float = 3e-4
+    """Adam learning rate of ``log alpha`` under ``target_bits``."""
+    learning_starts: int = 1_000
+    """Transitions to collect before the first update."""
+    train_every: int = 8
+    """One round of updates every this many transitions. A vector wrapper counts vector steps
+    (its trainer gets ``train_every * num_envs`` pooled transitions). Each update costs a few
+    milliseconds on a CPU, so the default amortizes it to well under a millisecond a step."""
+    gradient_steps: int = 1
+    """Updates per round."""
+    batch_size: int = 256
+    """Transitions per gradient update."""
+    learning_rate: float = 1e-4
+    """Adam learning rate of the encoder and predictor (the paper's TERL lr)."""
+    buffer_size: int = 100_000
+    """Transitions kept for training; the oldest are overwritten."""
+    device: str | torch.device = "cpu"
+    """Torch device of the model's updates (kept as a string). Per-step scoring always runs on
+    the CPU."""
+    seed: int | None = None
+    """Seeds the model's initialization and its replay sampling; the global torch RNG is left
+    untouched."""
 
     def __post_init__(self) -> None:
+        # Frozen: normalized values are written past the dataclass's __setattr__.
+        object.__setattr__(self, "alpha", validate_alpha(self.alpha))
         for name in ("learning_rate", "alpha_lr"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be positive, got {value}")
-        if self.target_bits is not None and not math.isfinite(self.target_bits):
-            raise ValueError(f"target_bits must be finite or None, got {self.target_bits}")
+        if self.target_bits is not None:
+            if not math.isfinite(self.target_bits):
+                raise ValueError(f"target_bits must be finite or None, got {self.target_bits}")
+            if self.alpha <= 0:
+                raise ValueError("target_bits needs a positive starting alpha")
         for name in ("batch_size", "buffer_size", "train_every", "gradient_steps"):
             value = getattr(self, name)
-            if not isinstance(value, int | np.integer) or value < 1:
+            if not _is_int(value) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if not isinstance(self.learning_starts, int | np.integer) or self.learning_starts < 0:
+        if not _is_int(self.learning_starts) or self.learning_starts < 0:
             raise ValueError(f"learning_starts must be >= 0, got {self.learning_starts!r}")
+        if self.seed is not None and (not _is_int(self.seed) or self.seed < 0):
+            raise ValueError(f"seed must be None or an integer >= 0, got {self.seed!r}")
+        object.__setattr__(self, "device", str(torch.device(self.device)))
+
+
+@dataclass(frozen=True, kw_only=True)
+class TerlConfig(TrainingConfig):
+    """All settings of a TERL wrapper: the training of :class:`TrainingConfig`, the model's size
+    and the observation keys the encoder reads.
+
+    :class:`~terl_wrappers.TrajectoryEntropyWrapper`,
+    :class:`~terl_wrappers.TrajectoryEntropyVectorWrapper` and
+    :class:`~terl_wrappers.integrations.sb3.TerlVecEnvWrapper` take one (``config=``) and any of
+    its fields by name, which replace the config's (:meth:`with_settings`).
+
+    Example:
+        >>> from terl_wrappers.online_trainer import TerlConfig
+        >>> config = TerlConfig(alpha=1e-4, hidden_dim=64)
+        >>> config.model_config(obs_dim=3, action_dim=1).hidden_dim
+        64
+        >>> TerlConfig.with_settings(config, learning_starts=500).learning_starts
+        500
+        >>> TerlConfig.with_settings(config, batchsize=64)
+        Traceback (most recent call last):
+        ...
+        TypeError: unknown TERL setting 'batchsize'; the settings are the fields of TerlConfig: ...
+    """
+
+    latent_dim: int = EntropyModelConfig.latent_dim
+    """Size of ``z = e(s)``; the default is :class:`~terl_wrappers.EntropyModelConfig`'s."""
+    hidden_dim: int = EntropyModelConfig.hidden_dim
+    """Width of the hidden layers of the encoder and the predictor."""
+    log_std_bounds: tuple[float, float] = (
+        EntropyModelConfig.log_std_min,
+        EntropyModelConfig.log_std_max,
+    )
+    """Bounds of the predictor's log standard deviation; the upper bound on ``log q`` per action
+    dimension is ``-log_std_bounds[0] - 0.92``."""
+    observation_keys: tuple[str, ...] | None = None
+    """For Dict observations, the keys the encoder reads, in this order (default: all)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if len(self.log_std_bounds) != 2:
+            raise ValueError(f"log_std_bounds must be (low, high), got {self.log_std_bounds}")
+        object.__setattr__(self, "log_std_bounds", tuple(float(b) for b in self.log_std_bounds))
+        if self.observation_keys is not None:
+            if isinstance(self.observation_keys, str):
+                raise TypeError(
+                    "observation_keys must be a sequence of keys, got the string "
+                    f"{self.observation_keys!r}"
+                )
+            object.__setattr__(self, "observation_keys", tuple(self.observation_keys))
+        self.model_config(obs_dim=1, action_dim=1)  # its checks, now rather than at first use
+
+    @classmethod
+    def with_settings(cls, config: TerlConfig | None = None, /, **settings: Any) -> TerlConfig:
+        """``config`` (default: all defaults) with the fields named in ``settings`` replaced.
+
+        Raises:
+            TypeError: If ``config`` is no :class:`TerlConfig` or a setting's name is no field.
+            ValueError: If a setting is out of range.
+        """
+        if config is not None and not isinstance(config, cls):
+            raise TypeError(
+                f"config must be a {cls.__name__} (settings such as alpha go by keyword), "
+                f"got {type(config).__name__}"
+            )
+        names = [f.name for f in fields(cls)]
+        unknown = [name for name in settings if name not in names]
+        if unknown:
+            raise TypeError(
+                f"unknown TERL setting{'s' * (len(unknown) > 1)} "
+                f"{', '.join(map(repr, unknown))}; the settings are the fields of "
+                f"{cls.__name__}: {', '.join(names)}"
+            )
+        return cls(**settings) if config is None else replace(config, **settings)
+
+    def model_config(self, obs_dim: int, action_dim: int) -> EntropyModelConfig:
+        """The networks' shape for flat observations of ``obs_dim`` and actions of
+        ``action_dim``."""
+        low, high = self.log_std_bounds
+        return EntropyModelConfig(
+            obs_dim=obs_dim,
+            action_dim=action_dim,
+            latent_dim=self.latent_dim,
+            hidden_dim=self.hidden_dim,
+            log_std_min=low,
+            log_std_max=high,
+        )
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 
 class OnlineEntropyTrainer:
@@ -88,16 +210,12 @@ class OnlineEntropyTrainer:
 
     Args:
         model_config: Shape of the networks.
-        training: How to train; see :class:`TrainingConfig`.
-        device: Torch device for the model and its updates.
-        seed: Seeds the network initialization and the replay sampling. The global torch RNG is
-            left untouched.
-        alpha: Weight of the bonus ``alpha * log q`` (the start value under ``target_bits``,
-            where it must be positive).
+        training: How to train, with alpha, the device and the seed; see
+            :class:`TrainingConfig`.
 
     Attributes:
         model_config: The networks' shape, as given.
-        training: The training schedule in use.
+        training: The training settings in use.
         device: The torch device of the model.
         model: The encoder and predictor being trained.
         optimizer: Adam over the model's parameters.
@@ -108,27 +226,21 @@ class OnlineEntropyTrainer:
     """
 
     def __init__(
-        self,
-        model_config: EntropyModelConfig,
-        training: TrainingConfig | None = None,
-        device: str | torch.device = "cpu",
-        seed: int | None = None,
-        alpha: float = 0.0,
+        self, model_config: EntropyModelConfig, training: TrainingConfig | None = None
     ) -> None:
         self.model_config = model_config
         self.training = training or TrainingConfig()
-        self.device = torch.device(device)
-        self._alpha = validate_alpha(alpha)
+        self.device = torch.device(self.training.device)
+        self._alpha = self.training.alpha
         self._log_alpha: torch.Tensor | None = None
         self._alpha_optimizer: torch.optim.Optimizer | None = None
         if self.training.target_bits is not None:
-            if self._alpha <= 0:
-                raise ValueError("target_bits needs a positive starting alpha")
             low, high = ALPHA_BOUNDS
             start = math.log(min(max(self._alpha, low), high))
             self._log_alpha = torch.tensor(start, requires_grad=True)
             self._alpha_optimizer = torch.optim.Adam([self._log_alpha], lr=self.training.alpha_lr)
             self._alpha = math.exp(start)
+        seed = self.training.seed
         with torch.random.fork_rng(devices=[]):
             if seed is not None:
                 torch.manual_seed(seed)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import math
 import runpy
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from terl_wrappers import TrajectoryEntropyWrapper, make_env
 from terl_wrappers.integrations.sb3 import TerlCallback, TerlReplayBuffer, TerlVecEnvWrapper
+from terl_wrappers.online_trainer import TerlConfig
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -168,6 +170,15 @@ def test_terl_vec_env_matches_single_wrappers_across_episode_ends(periodic_env_c
             if dones[i]:
                 assert infos[i]["terl_episode"]["length"] == info["terl_episode"]["length"]
                 single.reset()
+
+
+def test_terl_vec_env_takes_a_config_and_refuses_unknown_settings(periodic_env_cls):
+    config = TerlConfig(alpha=0.1, train_every=3, hidden_dim=32)
+    venv = TerlVecEnvWrapper(DummyVecEnv([periodic_env_cls] * 2), config, seed=5)
+    assert venv.config == replace(config, seed=5)
+    assert venv.trainer.training.train_every == 6 and venv.model.config.hidden_dim == 32
+    with pytest.raises(TypeError, match="unknown TERL setting 'train_evry'"):
+        TerlVecEnvWrapper(DummyVecEnv([periodic_env_cls]), train_evry=2)
 
 
 def test_sb3_check_env_passes_on_the_frozen_wrapper():

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -10,6 +11,7 @@ from gymnasium import spaces
 from gymnasium.utils.env_checker import check_env
 
 from terl_wrappers import TrajectoryEntropyWrapper, make_env
+from terl_wrappers.online_trainer import TerlConfig
 from terl_wrappers.spaces import ActionNormalizer
 
 
@@ -201,6 +203,58 @@ def test_rejects_bad_arguments_and_spaces(periodic_env_cls):
         wrapper.alpha = -1.0
     with pytest.raises(gym.error.ResetNeeded):
         wrapper.step(np.zeros(2, np.float32))
+
+
+def test_settings_come_from_one_config_and_unknown_names_are_refused(periodic_env_cls):
+    config = TerlConfig(alpha=0.1, batch_size=16, hidden_dim=32)
+    env = TrajectoryEntropyWrapper(periodic_env_cls(), config, seed=3, learning_starts=8)
+    assert env.config == replace(config, seed=3, learning_starts=8) and config.seed is None
+    assert env.model.config.hidden_dim == 32 and env.trainer.training.batch_size == 16
+    # What RecordConstructorArgs recorded rebuilds the wrapper: same settings, same weights.
+    rebuilt = TrajectoryEntropyWrapper(periodic_env_cls(), **env._saved_kwargs)
+    assert rebuilt.config == env.config
+    assert all(
+        torch.equal(a, b)
+        for a, b in zip(env.model.parameters(), rebuilt.model.parameters(), strict=True)
+    )
+    with pytest.raises(TypeError, match=r"unknown TERL setting 'learning_start'.*learning_starts"):
+        TrajectoryEntropyWrapper(periodic_env_cls(), learning_start=10)
+    with pytest.raises(TypeError, match="config must be a TerlConfig"):
+        TrajectoryEntropyWrapper(periodic_env_cls(), 0.1)
+
+
+def test_gym_make_rebuilds_the_wrapper_from_its_spec():
+    env = TrajectoryEntropyWrapper(gym.make("Pendulum-v1"), alpha=0.01, hidden_dim=32, seed=2)
+    rebuilt = gym.make(env.spec)
+    assert isinstance(rebuilt, TrajectoryEntropyWrapper) and rebuilt.config == env.config
+
+
+@pytest.mark.parametrize(
+    ("settings", "error", "match"),
+    [
+        ({"seed": -1}, ValueError, "seed"),
+        ({"batch_size": True}, ValueError, "batch_size"),
+        ({"learning_starts": -1}, ValueError, "learning_starts"),
+        ({"target_bits": math.inf}, ValueError, "target_bits"),
+        ({"alpha_lr": 0.0}, ValueError, "alpha_lr"),
+        ({"hidden_dim": 0}, ValueError, "hidden_dim"),
+        ({"log_std_bounds": (2.0, -5.0)}, ValueError, "log_std_min"),
+        ({"log_std_bounds": (-5.0,)}, ValueError, "log_std_bounds"),
+        ({"observation_keys": "velocity"}, TypeError, "observation_keys"),
+    ],
+)
+def test_the_config_checks_each_setting_when_made(settings, error, match):
+    with pytest.raises(error, match=match):
+        TerlConfig(**settings)
+
+
+def test_the_config_normalizes_device_keys_and_bounds():
+    config = TerlConfig(device=torch.device("cpu"), observation_keys=["a"], log_std_bounds=[-4, 1])
+    assert (config.device, config.observation_keys, config.log_std_bounds) == (
+        "cpu",
+        ("a",),
+        (-4.0, 1.0),
+    )
 
 
 def test_non_finite_observations_and_rewards_never_reach_the_weights(periodic_env_cls):

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -11,6 +12,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from terl_wrappers import TrajectoryEntropyVectorWrapper, TrajectoryEntropyWrapper
 from terl_wrappers.envs.factory import register_dm_control
+from terl_wrappers.online_trainer import TerlConfig
 from terl_wrappers.wrappers.vector import SKIP_AUTORESET
 
 LENGTHS = (5, 7, 4)  # staggered episode ends
@@ -343,3 +345,20 @@ def test_the_vector_wrapper_records_its_constructor_arguments(periodic_env_cls):
         4,
     )
     assert isinstance(envs, gym.utils.RecordConstructorArgs)
+    rebuilt = TrajectoryEntropyVectorWrapper(SyncVectorEnv([periodic_env_cls] * 2), **kwargs)
+    assert rebuilt.config == envs.config
+    assert all(
+        torch.equal(a, b)
+        for a, b in zip(envs.model.parameters(), rebuilt.model.parameters(), strict=True)
+    )
+
+
+def test_the_vector_wrapper_takes_a_config_and_counts_train_every_in_vector_steps(
+    periodic_env_cls,
+):
+    config = TerlConfig(alpha=0.1, train_every=2, hidden_dim=32)
+    envs = TrajectoryEntropyVectorWrapper(SyncVectorEnv([periodic_env_cls] * 3), config, seed=1)
+    assert envs.config == replace(config, seed=1)
+    assert envs.trainer.training.train_every == 6 and envs.model.config.hidden_dim == 32
+    with pytest.raises(TypeError, match="unknown TERL setting 'batchsize'"):
+        TrajectoryEntropyVectorWrapper(SyncVectorEnv([periodic_env_cls]), batchsize=16)

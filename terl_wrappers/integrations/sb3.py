@@ -30,6 +30,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 from stable_baselines3.common.vec_env.vec_normalize import VecNormalize
 
+from terl_wrappers.online_trainer import TerlConfig
 from terl_wrappers.wrappers.trajectory_entropy import (
     INFO_ALPHA,
     INFO_BITS,
@@ -38,12 +39,9 @@ from terl_wrappers.wrappers.trajectory_entropy import (
     INFO_LOG_Q,
     INFO_RAW_REWARD,
     INFO_SKIPPED,
-)
-from terl_wrappers.wrappers.vector import (
-    BatchedTrajectoryEntropy,
-    SharedModelControls,
     make_trainer,
 )
+from terl_wrappers.wrappers.vector import BatchedTrajectoryEntropy, SharedModelControls
 
 __all__ = ["TerlCallback", "TerlReplayBuffer", "TerlVecEnvWrapper", "find_terl_vec_env"]
 
@@ -61,21 +59,27 @@ class TerlVecEnvWrapper(SharedModelControls, VecEnvWrapper):
 
     Args:
         venv: The SB3 vector env (e.g. from ``make_vec_env``); Box actions.
-        alpha: Weight of the bonus (with ``target_bits`` in ``settings``, the starting value).
-        **settings: The other keyword arguments of
-            :class:`~terl_wrappers.TrajectoryEntropyVectorWrapper` (``learning_starts``,
-            ``train_every`` in vector steps, ``batch_size``, ``observation_keys``, ``seed``, ...).
+        config: The settings (default: :class:`~terl_wrappers.online_trainer.TerlConfig`'s).
+        **settings: Fields of :class:`~terl_wrappers.online_trainer.TerlConfig` by name,
+            replacing ``config``'s, as :class:`~terl_wrappers.TrajectoryEntropyVectorWrapper`
+            takes them (``alpha``, ``learning_starts``, ``train_every`` in vector steps,
+            ``batch_size``, ``observation_keys``, ``seed``, ...).
 
     Raises:
         TypeError: If the action space is not a Box, the observations cannot be flattened, or a
-            setting is unknown.
-        ValueError: If alpha or a setting is out of range.
+            setting's name is unknown.
+        ValueError: If alpha or another setting is out of range.
+
+    Attributes:
+        config: The settings it was built with (its ``alpha`` is the starting value).
+        trainer: The shared :class:`~terl_wrappers.OnlineEntropyTrainer`.
     """
 
-    def __init__(self, venv: VecEnv, alpha: float = 1e-5, **settings: Any) -> None:
+    def __init__(self, venv: VecEnv, config: TerlConfig | None = None, **settings: Any) -> None:
         super().__init__(venv)
+        self.config = TerlConfig.with_settings(config, **settings)
         self.trainer, flattener, normalizer = make_trainer(
-            venv.observation_space, venv.action_space, venv.num_envs, alpha=alpha, **settings
+            venv.observation_space, venv.action_space, self.config, venv.num_envs
         )
         self._core = BatchedTrajectoryEntropy(self.trainer, flattener, normalizer, venv.num_envs)
         self._actions: np.ndarray | None = None

@@ -4,15 +4,15 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
-import torch
 
-from terl_wrappers.entropy_model import LOG_2, EntropyModelConfig, TrajectoryEntropyModel
-from terl_wrappers.online_trainer import OnlineEntropyTrainer, TrainingConfig
+from terl_wrappers.entropy_model import LOG_2, TrajectoryEntropyModel
+from terl_wrappers.online_trainer import OnlineEntropyTrainer, TerlConfig
 from terl_wrappers.relabel import relabel_bonus
 from terl_wrappers.spaces import ActionNormalizer, ObservationFlattener
 
@@ -49,6 +49,29 @@ def check_action_shape(action: Any, space: gym.spaces.Box) -> None:
         raise ValueError(f"action of shape {shape} for an action space of shape {space.shape}")
 
 
+def make_trainer(
+    observation_space: gym.Space[Any],
+    action_space: gym.Space[Any],
+    config: TerlConfig,
+    num_envs: int = 1,
+) -> tuple[OnlineEntropyTrainer, ObservationFlattener, ActionNormalizer]:
+    """The trainer, observation flattener and action normalizer of a TERL wrapper.
+
+    ``config.train_every`` counts steps of the (vector) env: the trainer gets
+    ``train_every * num_envs`` pooled transitions.
+
+    Raises:
+        TypeError: If the action space is not a Box or the observations cannot be flattened.
+    """
+    normalizer = ActionNormalizer(action_space)
+    flattener = ObservationFlattener(observation_space, config.observation_keys)
+    trainer = OnlineEntropyTrainer(
+        config.model_config(obs_dim=flattener.dim, action_dim=normalizer.dim),
+        replace(config, train_every=config.train_every * num_envs),
+    )
+    return trainer, flattener, normalizer
+
+
 class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
     """Adds TERL's information bonus ``alpha * log q(a_t | z_t, z_{t+1}, a_{t-1})`` to the reward.
 
@@ -83,37 +106,21 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
 
     Args:
         env: The environment to wrap; its action space must be a Box.
-        alpha: Weight of the bonus; the paper uses 1e-4 on walker-walk and 1e-5 elsewhere.
-            ``0.0`` returns the raw reward (the model still trains, for diagnostics). With
-            ``target_bits``, the starting value.
-        target_bits: Bits per step (``-log2 q``) for alpha to hold by dual ascent, or ``None``
-            for a fixed alpha. Bits of continuous actions are differential: a sharp predictor
-            gives negative values (e.g. -5 on a 6-dimensional action).
-        alpha_lr: Adam learning rate of ``log alpha`` under ``target_bits``.
-        learning_starts: Transitions collected before the first update.
-        train_every: One round of updates every this many transitions. Each update costs a few
-            milliseconds on a CPU, so the default amortizes it to well under a millisecond a step.
-        gradient_steps: Updates per round.
-        batch_size: Transitions per update.
-        learning_rate: Adam learning rate of encoder and predictor.
-        buffer_size: Transitions kept for training.
-        latent_dim: Size of ``z``.
-        hidden_dim: Width of the hidden layers of both networks.
-        log_std_bounds: Bounds of the predictor's log standard deviation; the upper bound on
-            ``log q`` per action dimension is ``-log_std_bounds[0] - 0.92``.
-        observation_keys: For Dict observations, the keys the encoder reads (default: all).
-        device: Torch device of the model's updates. Per-step scoring always runs on the CPU.
-        seed: Seeds the model's initialization and its replay sampling.
+        config: The settings (default: :class:`~terl_wrappers.online_trainer.TerlConfig`'s).
+        **settings: Fields of :class:`~terl_wrappers.online_trainer.TerlConfig` by name
+            (``alpha``, ``target_bits``, ``learning_starts``, ``train_every``, ``batch_size``,
+            ``hidden_dim``, ``observation_keys``, ``seed``, ...), replacing ``config``'s.
 
     Raises:
         TypeError: If the action space is not a Box, the observation space cannot be flattened
-            into a vector, or alpha is not a number.
-        ValueError: If alpha is negative or not finite, or a training setting is out of range;
+            into a vector, a setting's name is unknown, or alpha is not a number.
+        ValueError: If alpha is negative or not finite, or another setting is out of range;
             from :meth:`step`, if the action's shape is not the action space's.
         gymnasium.error.ResetNeeded: From :meth:`step`, before the first ``reset()`` or after
             an episode ended.
 
     Attributes:
+        config: The settings it was built with (its ``alpha`` is the starting value).
         trainer: The :class:`~terl_wrappers.OnlineEntropyTrainer` that holds the model, its
             optimizer and the replay (``trainer.num_updates``, ``trainer.last_loss``).
 
@@ -130,68 +137,14 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
     """
 
     def __init__(
-        self,
-        env: gym.Env[Any, Any],
-        alpha: float = 1e-5,
-        *,
-        target_bits: float | None = None,
-        alpha_lr: float = 3e-4,
-        learning_starts: int = 1_000,
-        train_every: int = 8,
-        gradient_steps: int = 1,
-        batch_size: int = 256,
-        learning_rate: float = 1e-4,
-        buffer_size: int = 100_000,
-        latent_dim: int = 30,
-        hidden_dim: int = 256,
-        log_std_bounds: tuple[float, float] = (-5.0, 2.0),
-        observation_keys: tuple[str, ...] | None = None,
-        device: str | torch.device = "cpu",
-        seed: int | None = None,
+        self, env: gym.Env[Any, Any], config: TerlConfig | None = None, **settings: Any
     ) -> None:
-        gym.utils.RecordConstructorArgs.__init__(
-            self,
-            alpha=alpha,
-            target_bits=target_bits,
-            alpha_lr=alpha_lr,
-            learning_starts=learning_starts,
-            train_every=train_every,
-            gradient_steps=gradient_steps,
-            batch_size=batch_size,
-            learning_rate=learning_rate,
-            buffer_size=buffer_size,
-            latent_dim=latent_dim,
-            hidden_dim=hidden_dim,
-            log_std_bounds=log_std_bounds,
-            observation_keys=observation_keys,
-            device=str(device),
-            seed=seed,
-        )
+        self.config = TerlConfig.with_settings(config, **settings)
+        # Every setting by name, so that ``TrajectoryEntropyWrapper(env, **kwargs)`` rebuilds it.
+        gym.utils.RecordConstructorArgs.__init__(self, **asdict(self.config))
         gym.Wrapper.__init__(self, env)
-        self._normalize_action = ActionNormalizer(env.action_space)
-        self._flatten = ObservationFlattener(env.observation_space, observation_keys)
-        self.trainer = OnlineEntropyTrainer(
-            EntropyModelConfig(
-                obs_dim=self._flatten.dim,
-                action_dim=self._normalize_action.dim,
-                latent_dim=latent_dim,
-                hidden_dim=hidden_dim,
-                log_std_min=float(log_std_bounds[0]),
-                log_std_max=float(log_std_bounds[1]),
-            ),
-            TrainingConfig(
-                learning_rate=learning_rate,
-                batch_size=batch_size,
-                buffer_size=buffer_size,
-                learning_starts=learning_starts,
-                train_every=train_every,
-                gradient_steps=gradient_steps,
-                target_bits=target_bits,
-                alpha_lr=alpha_lr,
-            ),
-            device=device,
-            seed=seed,
-            alpha=alpha,
+        self.trainer, self._flatten, self._normalize_action = make_trainer(
+            env.observation_space, env.action_space, self.config
         )
         self._frozen = False
         self._zero_action = np.zeros(self._normalize_action.dim, dtype=np.float32)

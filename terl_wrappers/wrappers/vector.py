@@ -12,17 +12,16 @@ reasons.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import torch
 from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 
-from terl_wrappers.entropy_model import LOG_2, EntropyModelConfig, TrajectoryEntropyModel
-from terl_wrappers.online_trainer import OnlineEntropyTrainer, TrainingConfig
+from terl_wrappers.entropy_model import LOG_2, TrajectoryEntropyModel
+from terl_wrappers.online_trainer import OnlineEntropyTrainer, TerlConfig
 from terl_wrappers.relabel import relabel_bonus
 from terl_wrappers.spaces import ActionNormalizer, ObservationFlattener
 from terl_wrappers.wrappers.trajectory_entropy import (
@@ -39,73 +38,12 @@ from terl_wrappers.wrappers.trajectory_entropy import (
     SKIP_OBS_BEFORE,
     SKIP_REWARD,
     check_action_shape,
+    make_trainer,
 )
 
 #: :data:`~terl_wrappers.wrappers.trajectory_entropy.INFO_SKIPPED` reason of a NEXT_STEP reset
 #: step: the sub-environment reset and ignored its action.
 SKIP_AUTORESET = "autoreset step: the sub-environment reset and ignored the action"
-
-
-def make_trainer(
-    observation_space: gym.Space[Any],
-    action_space: gym.Space[Any],
-    num_envs: int,
-    *,
-    alpha: float = 1e-5,
-    target_bits: float | None = None,
-    alpha_lr: float = 3e-4,
-    learning_starts: int = 1_000,
-    train_every: int = 8,
-    gradient_steps: int = 1,
-    batch_size: int = 256,
-    learning_rate: float = 1e-4,
-    buffer_size: int = 100_000,
-    latent_dim: int = 30,
-    hidden_dim: int = 256,
-    log_std_bounds: tuple[float, float] = (-5.0, 2.0),
-    observation_keys: tuple[str, ...] | None = None,
-    device: str | torch.device = "cpu",
-    seed: int | None = None,
-) -> tuple[OnlineEntropyTrainer, ObservationFlattener, ActionNormalizer]:
-    """The shared trainer, flattener and action normalizer of a vector wrapper.
-
-    The settings are :class:`TrajectoryEntropyVectorWrapper`'s; ``train_every`` counts vector
-    steps and becomes ``train_every * num_envs`` pooled transitions for the trainer.
-
-    Raises:
-        TypeError: If the action space is not a Box or the observations cannot be flattened.
-        ValueError: If a setting is out of range.
-    """
-    if not isinstance(num_envs, int | np.integer) or num_envs < 1:
-        raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-    if not isinstance(train_every, int | np.integer) or train_every < 1:
-        raise ValueError(f"train_every must be a positive integer, got {train_every!r}")
-    normalizer = ActionNormalizer(action_space)
-    flattener = ObservationFlattener(observation_space, observation_keys)
-    trainer = OnlineEntropyTrainer(
-        EntropyModelConfig(
-            obs_dim=flattener.dim,
-            action_dim=normalizer.dim,
-            latent_dim=latent_dim,
-            hidden_dim=hidden_dim,
-            log_std_min=float(log_std_bounds[0]),
-            log_std_max=float(log_std_bounds[1]),
-        ),
-        TrainingConfig(
-            learning_rate=learning_rate,
-            batch_size=batch_size,
-            buffer_size=buffer_size,
-            learning_starts=learning_starts,
-            train_every=int(train_every) * int(num_envs),
-            gradient_steps=gradient_steps,
-            target_bits=target_bits,
-            alpha_lr=alpha_lr,
-        ),
-        device=device,
-        seed=seed,
-        alpha=alpha,
-    )
-    return trainer, flattener, normalizer
 
 
 @dataclass(frozen=True)
@@ -426,30 +364,19 @@ class TrajectoryEntropyVectorWrapper(
 
     Args:
         env: The vector environment; its single action space must be a Box.
-        alpha: Weight of the bonus (the paper: 1e-4 on walker-walk, 1e-5 elsewhere); with
-            ``target_bits``, the starting value.
-        target_bits: Bits per step for alpha to hold by dual ascent on the shared model's
-            batches, or ``None`` for a fixed alpha (see
-            :class:`~terl_wrappers.TrajectoryEntropyWrapper`).
-        alpha_lr: Adam learning rate of ``log alpha`` under ``target_bits``.
-        learning_starts: Pooled transitions collected before the first update.
-        train_every: One round of updates every this many vector steps.
-        gradient_steps: Updates per round.
-        batch_size: Transitions per update.
-        learning_rate: Adam learning rate.
-        buffer_size: Pooled transitions kept for training.
-        latent_dim: Size of ``z``.
-        hidden_dim: Width of the hidden layers.
-        log_std_bounds: Bounds of the predictor's log standard deviation.
-        observation_keys: For Dict observations, the keys the encoder reads (default: all).
-        device: Torch device of the updates; scoring runs on the CPU.
-        seed: Seeds the model's initialization and replay sampling.
+        config: The settings (default: :class:`~terl_wrappers.online_trainer.TerlConfig`'s).
+        **settings: Fields of :class:`~terl_wrappers.online_trainer.TerlConfig` by name
+            (``alpha``, ``target_bits``, ``learning_starts``, ``train_every``, ``batch_size``,
+            ``hidden_dim``, ``observation_keys``, ``seed``, ...), replacing ``config``'s.
 
     Raises:
-        TypeError: If the action space is not a Box or the observations cannot be flattened.
-        ValueError: If alpha or a training setting is out of range.
+        TypeError: If the action space is not a Box, the observations cannot be flattened, or a
+            setting's name is unknown.
+        ValueError: If alpha or another setting is out of range.
 
     Attributes:
+        config: The settings it was built with (its ``alpha`` is the starting value, its
+            ``train_every`` counts vector steps).
         trainer: The :class:`~terl_wrappers.OnlineEntropyTrainer` shared by all sub-envs: the
             model, its optimizer and the replay.
         autoreset_mode: The inner vector env's autoreset mode, read from its metadata.
@@ -467,67 +394,19 @@ class TrajectoryEntropyVectorWrapper(
     """
 
     def __init__(
-        self,
-        env: VectorEnv[Any, Any, Any],
-        alpha: float = 1e-5,
-        *,
-        target_bits: float | None = None,
-        alpha_lr: float = 3e-4,
-        learning_starts: int = 1_000,
-        train_every: int = 8,
-        gradient_steps: int = 1,
-        batch_size: int = 256,
-        learning_rate: float = 1e-4,
-        buffer_size: int = 100_000,
-        latent_dim: int = 30,
-        hidden_dim: int = 256,
-        log_std_bounds: tuple[float, float] = (-5.0, 2.0),
-        observation_keys: tuple[str, ...] | None = None,
-        device: str | torch.device = "cpu",
-        seed: int | None = None,
+        self, env: VectorEnv[Any, Any, Any], config: TerlConfig | None = None, **settings: Any
     ) -> None:
-        gym.utils.RecordConstructorArgs.__init__(
-            self,
-            alpha=alpha,
-            target_bits=target_bits,
-            alpha_lr=alpha_lr,
-            learning_starts=learning_starts,
-            train_every=train_every,
-            gradient_steps=gradient_steps,
-            batch_size=batch_size,
-            learning_rate=learning_rate,
-            buffer_size=buffer_size,
-            latent_dim=latent_dim,
-            hidden_dim=hidden_dim,
-            log_std_bounds=log_std_bounds,
-            observation_keys=observation_keys,
-            device=str(device),
-            seed=seed,
-        )
+        config = TerlConfig.with_settings(config, **settings)
+        # Every setting by name, so that ``TrajectoryEntropyVectorWrapper(env, **kwargs)``
+        # rebuilds it.
+        gym.utils.RecordConstructorArgs.__init__(self, **asdict(config))
         VectorWrapper.__init__(self, env)
+        self.config = config
         self.autoreset_mode = _autoreset_mode(env)
-        trainer, flattener, normalizer = make_trainer(
-            env.single_observation_space,
-            env.single_action_space,
-            env.num_envs,
-            alpha=alpha,
-            target_bits=target_bits,
-            alpha_lr=alpha_lr,
-            learning_starts=learning_starts,
-            train_every=train_every,
-            gradient_steps=gradient_steps,
-            batch_size=batch_size,
-            learning_rate=learning_rate,
-            buffer_size=buffer_size,
-            latent_dim=latent_dim,
-            hidden_dim=hidden_dim,
-            log_std_bounds=log_std_bounds,
-            observation_keys=observation_keys,
-            device=device,
-            seed=seed,
+        self.trainer, flattener, normalizer = make_trainer(
+            env.single_observation_space, env.single_action_space, config, env.num_envs
         )
-        self.trainer = trainer
-        self._core = BatchedTrajectoryEntropy(trainer, flattener, normalizer, env.num_envs)
+        self._core = BatchedTrajectoryEntropy(self.trainer, flattener, normalizer, env.num_envs)
         # NEXT_STEP: rows whose next step is a reset step; DISABLED: rows awaiting reset().
         self._pending_reset = np.zeros(env.num_envs, dtype=bool)
         self._all_rows = np.ones(env.num_envs, dtype=bool)
