@@ -32,7 +32,12 @@ if "PYTEST_XDIST_WORKER" in os.environ:
         os.environ.setdefault(_variable, "1")
 
 #: The optional extras that tests need, by the module each one installs.
-EXTRAS = {"sb3": "stable_baselines3", "robotics": "gymnasium_robotics", "ray": "ray"}
+EXTRAS = {
+    "sb3": "stable_baselines3",
+    "robotics": "gymnasium_robotics",
+    "ray": "ray",
+    "track": "wandb",
+}
 #: Modules whose doctests need something a machine may lack (sb3.py does not import without it).
 _PACKAGE = Path(__file__).resolve().parent / "terl_wrappers"
 DOCTEST_REQUIREMENTS = {
@@ -45,9 +50,16 @@ DOCTEST_REQUIREMENTS = {
 def missing(requirement: str) -> str | None:
     """Why ``requirement`` is not met here, saying how to meet it; ``None`` when it is met.
 
-    ``"h1"`` is Menagerie's Unitree H1 model; the other names are those of :data:`EXTRAS`.
+    ``"h1"`` is Menagerie's Unitree H1 model, ``"cuda"`` a CUDA device; the other names are
+    those of :data:`EXTRAS`.
     Cached: without network, finding out that the H1 cannot be downloaded takes seconds.
     """
+    if requirement == "cuda":
+        import torch
+
+        if torch.cuda.is_available():
+            return None
+        return "no CUDA device here: these tests run where torch.cuda.is_available() is true"
     if requirement == "h1":
         from terl_wrappers.envs.h1_walk import H1ModelUnavailableError, load_menagerie_h1
 
@@ -57,7 +69,9 @@ def missing(requirement: str) -> str | None:
             return str(err)  # it says how to get the model
         return None
     if requirement not in EXTRAS:
-        raise ValueError(f"unknown requirement {requirement!r}: h1 or one of {sorted(EXTRAS)}")
+        raise ValueError(
+            f"unknown requirement {requirement!r}: h1, cuda or one of {sorted(EXTRAS)}"
+        )
     if importlib.util.find_spec(EXTRAS[requirement]) is None:
         return (
             f'the "{requirement}" extra is not installed: pip install -e ".[{requirement}]" '
@@ -68,7 +82,8 @@ def missing(requirement: str) -> str | None:
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
-        "markers", "requires(*names): skipped unless each of h1, sb3, robotics, ray is available"
+        "markers",
+        "requires(*names): skipped unless each of h1, cuda, sb3, robotics, ray, track is available",
     )
 
 

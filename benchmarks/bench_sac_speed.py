@@ -34,7 +34,11 @@ targets every step; the project scripts (the TERL paper's table) once and every 
 Run, from the repository root (needs the ``sb3`` extra: CleanRL uses SB3's ReplayBuffer):
 
     python benchmarks/bench_sac_speed.py [--steps 3000] [--learning-starts 2000] [--repeats 3]
-        [--threads 1] [--only sac.py sac_lzsac.py sac_rpc.py]
+        [--threads 1] [--only sac.py sac_lzsac.py sac_rpc.py] [--baseline TREE]
+
+``--baseline TREE`` adds the sac.py and sac_terl.py of another tree of the project (say
+``git archive <commit> | tar -x -C TREE``), importing that tree's package, to compare two
+versions side by side in one run.
 
 The table is printed and appended, with date, machine and command, to
 ``benchmarks/results/sac_speed.md``.
@@ -53,7 +57,7 @@ import sys
 import tempfile
 import zipfile
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -160,6 +164,7 @@ class Contender:
     command: Callable[[int], list[str]]
     target: float | None  # the wanted speed ratio; None for CleanRL itself
     against: str = CLEANRL  # the contender the target ratio is measured against
+    env: dict[str, str] = field(default_factory=dict)  # more environment variables
 
 
 def cleanrl_source() -> str:
@@ -188,8 +193,14 @@ def patch(source: str) -> str:
     return source
 
 
-def contenders(cleanrl_script: Path, learning_starts: int, threads: int) -> list[Contender]:
-    """Every contender, each run in its own working directory (where it writes its logs)."""
+def contenders(
+    cleanrl_script: Path, learning_starts: int, threads: int, baseline: Path | None = None
+) -> list[Contender]:
+    """Every contender, each run in its own working directory (where it writes its logs).
+
+    ``baseline``: another tree of the project (``git archive`` of an older commit) whose
+    sac.py and sac_terl.py run beside this tree's, importing that tree's package.
+    """
     common = ["--env-id", ENV_ID, "--learning-starts", str(learning_starts)]
     common += ["--batch-size", str(BATCH_SIZE)]
 
@@ -197,8 +208,8 @@ def contenders(cleanrl_script: Path, learning_starts: int, threads: int) -> list
         script = [sys.executable, str(cleanrl_script)]
         return [*script, *common, f"--total-timesteps={total}", "--cuda", "False"]
 
-    def project(name: str) -> Callable[[int], list[str]]:
-        script = [sys.executable, str(ROOT / "cleanrl_scripts" / f"{name}.py")]
+    def project(name: str, tree: Path = ROOT) -> Callable[[int], list[str]]:
+        script = [sys.executable, str(tree / "cleanrl_scripts" / f"{name}.py")]
         flags = ["--eval-every", NEVER, "--eval-episodes", "1"]
         flags += ["--checkpoint-every", NEVER]
         flags += ["--log-every", str(LOG_EVERY), "--output-dir", ".", "--run-name", "run"]
@@ -209,13 +220,26 @@ def contenders(cleanrl_script: Path, learning_starts: int, threads: int) -> list
 
         return command
 
-    return [
+    runs = [
         Contender(CLEANRL, cleanrl, None),
         Contender(SAC, project("sac"), 2.0),
         Contender("sac_terl.py", project("sac_terl"), 1.5),
         Contender("sac_lzsac.py", project("sac_lzsac"), 0.6, against=SAC),
         Contender("sac_rpc.py", project("sac_rpc"), 0.6, against=SAC),
     ]
+    if baseline is not None:
+        # PYTHONPATH comes before the editable install: the scripts import the baseline's code.
+        imports = {"PYTHONPATH": str(baseline)}
+        for name in ("sac", "sac_terl"):
+            runs.append(
+                Contender(
+                    f"{name}.py ({baseline.name})",
+                    project(name, baseline),
+                    None,
+                    env=imports,
+                )
+            )
+    return runs
 
 
 def window(learning_starts: int, steps: int) -> tuple[int, int]:
@@ -234,7 +258,11 @@ def run_once(contender: Contender, total: int, span: tuple[int, int], env: dict[
         log = run_dir / "output.log"
         with log.open("w") as out:
             done = subprocess.run(
-                contender.command(total), cwd=run_dir, env=env, stdout=out, stderr=out
+                contender.command(total),
+                cwd=run_dir,
+                env={**env, **contender.env},
+                stdout=out,
+                stderr=out,
             )
         if done.returncode:
             sys.exit(f"{contender.name} failed:\n{log.read_text()[-4000:]}")
@@ -322,6 +350,13 @@ def main() -> None:
         metavar="NAME",
         help="run only these contenders (names as in the table, e.g. sac.py sac_rpc.py)",
     )
+    parser.add_argument(
+        "--baseline",
+        type=Path,
+        metavar="TREE",
+        help="also run sac.py and sac_terl.py of this tree of the project (e.g. the git archive "
+        "of an older commit), to compare two versions in one run",
+    )
     args = parser.parse_args()
     if args.learning_starts < BATCH_SIZE:
         parser.error(f"--learning-starts must be at least the batch size {BATCH_SIZE}")
@@ -333,7 +368,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench_sac_speed_cleanrl_") as tmp:
         script = Path(tmp) / "sac_continuous_action.py"
         script.write_text(patch(cleanrl_source()))
-        runs = contenders(script, args.learning_starts, args.threads)
+        baseline = args.baseline.resolve() if args.baseline is not None else None
+        runs = contenders(script, args.learning_starts, args.threads, baseline)
         if args.only:
             unknown = set(args.only) - {contender.name for contender in runs}
             if unknown:

@@ -34,6 +34,7 @@ from terl_wrappers.rl import (
     evaluate,
     finish,
     make_envs,
+    record_training_video,
     setup_torch,
     soft_update,
 )
@@ -94,6 +95,8 @@ def main(args: Args) -> dict[str, float]:
 
     # ---- the loop: random actions until learning_starts, then the policy and one update per step.
     start_step, episode = checkpoint.load() if folder.resume else (0, 0)
+    if args.capture_video:  # training episodes 0, N, 2N, ... as MP4 in the run's videos/
+        env = record_training_video(env, folder, args.capture_video_every, first_episode=episode)
     log = RunLogger(folder, args, start_step)
     obs, _ = env.reset(seed=episode_seed(args.seed, episode))  # every episode has its own seed
     prev_action = np.zeros(action_dim, np.float32)
@@ -174,6 +177,8 @@ def main(args: Args) -> dict[str, float]:
                 checkpoint.save(step, episode)
                 next_checkpoint = (step // args.checkpoint_every + 1) * args.checkpoint_every
     log.close()
+    env.close()  # also writes a training video still being recorded
+    eval_env.close()
 
     # ---- outputs: the policy, the final evaluation's trajectories and a summary.
     return finish(args, SCRIPT, folder=folder, policy=policy, result=result)

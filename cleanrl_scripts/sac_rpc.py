@@ -28,7 +28,7 @@ import torch
 import tyro
 from torch import nn
 
-from terl_wrappers.entropy_model import mlp, squash_log_std
+from terl_wrappers.layers import mlp, squash_log_std
 from terl_wrappers.rl import (
     EVAL_SEED,
     GaussianEncoder,
@@ -47,6 +47,7 @@ from terl_wrappers.rl import (
     finish,
     gaussian_kl,
     make_envs,
+    record_training_video,
     setup_torch,
     soft_update,
 )
@@ -171,6 +172,8 @@ def main(args: Args) -> dict[str, float]:
 
     # ---- the loop: act on a sampled z, store, one update per step after learning_starts.
     start_step, episode = checkpoint.load() if folder.resume else (0, 0)
+    if args.capture_video:  # training episodes 0, N, 2N, ... as MP4 in the run's videos/
+        env = record_training_video(env, folder, args.capture_video_every, first_episode=episode)
     log = RunLogger(folder, args, start_step)
     obs, _ = env.reset(seed=episode_seed(args.seed, episode))  # every episode has its own seed
     prev_action = np.zeros(action_dim, np.float32)
@@ -270,6 +273,8 @@ def main(args: Args) -> dict[str, float]:
                 checkpoint.save(step, episode)
                 next_checkpoint = (step // args.checkpoint_every + 1) * args.checkpoint_every
     log.close()
+    env.close()  # also writes a training video still being recorded
+    eval_env.close()
 
     # ---- outputs: the policy (deterministic: acts on the encoder's mean), trajectories, summary.
     lam = log_lambda.exp().item()

@@ -13,10 +13,12 @@ together by one objective (the paper's actor loss):
     max E[ alpha log q(a_t|z_t,z_{t+1},a_{t-1}) - beta log pi(a~_t|z_t)
            + gamma (Q(s_{t+1}, a~_{t+1}) - beta log pi(a~_{t+1}|z_{t+1})) ],   a~ ~ pi (reparam.)
 
-Read literally, the paper scores the *replayed* a_t under log pi(.|z_t); that term is unbounded
-below, so by default a fresh sample a~_t is used (as LZ-SAC, which the paper follows, does).
-`--actor-objective literal` keeps the literal reading. With `--autotune-alpha`, alpha becomes a
-dual variable that holds a target number of bits per step, beyond the paper's grid search.
+The gamma term counts only where s_{t+1} is not terminal, as in the TD target (the paper writes
+it unmasked: the same on DMC, where nothing terminates). Read literally, the paper scores the
+*replayed* a_t under log pi(.|z_t); that term is unbounded below, so by default a fresh sample
+a~_t is used (as LZ-SAC, which the paper follows, does). `--actor-objective literal` keeps the
+literal reading. With `--autotune-alpha`, alpha becomes a dual variable that holds a target
+number of bits per step, beyond the paper's grid search.
 
     python cleanrl_scripts/sac_terl.py                      # a short demo on walker-walk
     python cleanrl_scripts/sac_terl.py --env-id dm_control/cheetah-run-v0 --total-timesteps 1000000
@@ -52,6 +54,7 @@ from terl_wrappers.rl import (
     evaluate,
     finish,
     make_envs,
+    record_training_video,
     setup_torch,
     soft_update,
 )
@@ -178,6 +181,8 @@ def main(args: Args) -> dict[str, float]:
 
     # ---- the loop: act on z, store (with a_{t-1}), one update per step after learning_starts.
     start_step, episode = checkpoint.load() if folder.resume else (0, 0)
+    if args.capture_video:  # training episodes 0, N, 2N, ... as MP4 in the run's videos/
+        env = record_training_video(env, folder, args.capture_video_every, first_episode=episode)
     log = RunLogger(folder, args, start_step)
     obs, _ = env.reset(seed=episode_seed(args.seed, episode))  # every episode has its own seed
     prev_action = np.zeros(action_dim, np.float32)
@@ -238,10 +243,13 @@ def main(args: Args) -> dict[str, float]:
                 critic.requires_grad_(False)  # Q passes gradients to the action, not to itself
                 next_q_online = critic(data.next_obs, next_action).min(0).values
                 critic.requires_grad_(True)
+                # The value of s_{t+1} counts only where the episode goes on, as in the target.
                 objective = (
                     alpha * log_q
                     - temperature * log_pi
-                    + args.gamma * (next_q_online - temperature * next_log_pi)
+                    + args.gamma
+                    * (1.0 - data.terminated)
+                    * (next_q_online - temperature * next_log_pi)
                 )
                 actor_loss = -objective.mean()
                 actor_optimizer.zero_grad(set_to_none=True)
@@ -297,6 +305,8 @@ def main(args: Args) -> dict[str, float]:
                 checkpoint.save(step, episode)
                 next_checkpoint = (step // args.checkpoint_every + 1) * args.checkpoint_every
     log.close()
+    env.close()  # also writes a training video still being recorded
+    eval_env.close()
 
     # ---- outputs: the policy (with the whole entropy model), trajectories and a summary.
     alpha = log_alpha.exp().item()

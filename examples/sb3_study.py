@@ -92,9 +92,11 @@ class Args:
 
     @property
     def algorithm(self) -> str:
+        """The method's name in run folders and summaries: sb3_sac_terl or sb3_sac."""
         return "sb3_sac_terl" if self.terl else "sb3_sac"
 
     def validate(self) -> None:
+        """Raise ValueError for settings that cannot work, before anything starts."""
         for name in ("total_timesteps", "eval_every", "eval_episodes", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be positive")
@@ -103,6 +105,7 @@ class Args:
 
 
 def episode_limit(args: Args) -> dict[str, int]:
+    """make_env's keyword for --max-episode-steps (none: the task's own length)."""
     return {"max_episode_steps": args.max_episode_steps} if args.max_episode_steps else {}
 
 

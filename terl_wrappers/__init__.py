@@ -19,7 +19,7 @@ if TYPE_CHECKING:
         TrajectoryEntropyModel,
     )
     from terl_wrappers.envs import PAPER_DMC_TASKS, TaskInfo, make_env, paper_alpha
-    from terl_wrappers.online_trainer import OnlineEntropyTrainer, TrainingConfig
+    from terl_wrappers.online_trainer import OnlineEntropyTrainer, TerlConfig, TrainingConfig
     from terl_wrappers.wrappers import (
         ActionNoise,
         MassScale,
@@ -58,6 +58,7 @@ _EXPORTS: dict[str, str] = {
     "make_env": "terl_wrappers.envs",
     "paper_alpha": "terl_wrappers.envs",
     "OnlineEntropyTrainer": "terl_wrappers.online_trainer",
+    "TerlConfig": "terl_wrappers.online_trainer",
     "TrainingConfig": "terl_wrappers.online_trainer",
     "ActionNoise": "terl_wrappers.wrappers",
     "MassScale": "terl_wrappers.wrappers",
@@ -75,6 +76,7 @@ __all__ = [
     "ObservationNoise",
     "OnlineEntropyTrainer",
     "TaskInfo",
+    "TerlConfig",
     "TrainingConfig",
     "TrajectoryEntropyModel",
     "TrajectoryEntropyVectorWrapper",

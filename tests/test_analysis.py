@@ -250,6 +250,16 @@ def test_run_names_and_labels(tmp_path):
         find_runs([folder, other], needs="events")
 
 
+@pytest.mark.parametrize("content", ["{not json", "[1, 2]", ""])
+def test_a_corrupt_summary_is_named_in_the_error(tmp_path, content):
+    folder = tmp_path / "walker-walk__sac__seed1"
+    folder.mkdir()
+    (folder / "events.out.tfevents.1.host").write_bytes(b"")
+    (folder / "summary.json").write_text(content)
+    with pytest.raises(ValueError, match=r"walker-walk__sac__seed1/summary\.json is not a run"):
+        find_runs(tmp_path, needs="events")
+
+
 # ------------------------------------------------------------------------ robustness aggregation
 def test_results_round_trip_and_perturbation_grids(results_csv):
     rows = robustness.read_results(results_csv)

@@ -8,16 +8,21 @@ import math
 import os
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import gymnasium as gym
+import imageio
 import numpy as np
 import pytest
 import torch
+import tyro
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+from terl_wrappers.envs import make_env
 from terl_wrappers.rl import load_policy
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "cleanrl_scripts"
@@ -149,6 +154,138 @@ def test_terl_literal_actor_objective_runs(tmp_path):
     assert np.isfinite(summary["eval_return_mean"])
 
 
+def wandb_offline_records(run_file: Path) -> list:
+    """The protobuf records of an offline W&B run file (``run-<id>.wandb``).
+
+    The file is a LevelDB log: a 7-byte header, then 32 KiB blocks of chunks, each with a
+    7-byte header (CRC, length, type: 1 full, 2 first, 3 middle, 4 last) and zero padding.
+    """
+    from wandb.proto import wandb_internal_pb2
+
+    data = run_file.read_bytes()
+    assert data[:4] == b":W&B"
+    block, position, chunks, records = 32768, 7, [], []
+    while position + 7 <= len(data):
+        left = block - position % block
+        _, length, kind = struct.unpack("<IHB", data[position : position + 7])
+        if left < 7 or (kind == 0 and length == 0):  # a block's padding
+            position += left
+            continue
+        chunks.append(data[position + 7 : position + 7 + length])
+        position += 7 + length
+        if kind in (1, 4):
+            record = wandb_internal_pb2.Record()
+            record.ParseFromString(b"".join(chunks))
+            records.append(record)
+            chunks = []
+    return records
+
+
+@pytest.mark.requires("track")
+def test_track_syncs_the_scalars_and_arguments_to_an_offline_wandb_run(tmp_path):
+    args = tiny_args(tmp_path)
+    flags = [f"--{k.replace('_', '-')}={v}" for k, v in args.items() if k != "progress"]
+    scratch = {f"WANDB_{name}_DIR": str(tmp_path / "wandb-home") for name in ("CONFIG", "CACHE")}
+    env = {**os.environ, **scratch, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
+    command = [sys.executable, str(SCRIPTS / "sac_terl.py"), *flags, "--no-progress", "--track"]
+    subprocess.run(command, env=env, check=True, capture_output=True, timeout=600)
+
+    run_dir = tmp_path / "cheetah-run__sac_terl__seed1"
+    (run_file,) = (tmp_path / "wandb").glob("offline-run-*/run-*.wandb")
+    assert run_file.stem == f"run-{(run_dir / 'wandb_id').read_text()}"
+    config, history = {}, {}
+    for record in wandb_offline_records(run_file):
+        kind = record.WhichOneof("record_type")
+        if kind in ("run", "config"):
+            updates = record.run.config.update if kind == "run" else record.config.update
+            config.update({item.key: json.loads(item.value_json) for item in updates})
+        if kind == "history":
+            items = record.history.item  # keys with a "/" come as nested keys
+            row = {i.key or "/".join(i.nested_key): json.loads(i.value_json) for i in items}
+            for tag, value in row.items() if "global_step" in row else ():
+                history.setdefault(tag, {})[row["global_step"]] = value
+    assert config["env_id"] == "dm_control/cheetah-run-v0" and config["track"] is True
+    assert config["total_timesteps"] == 400 and config["alpha"] is None  # the paper's, by task
+    logged = EventAccumulator(str(run_dir), size_guidance={"scalars": 0}).Reload()
+    for tag in ("losses/critic_loss", "terl/bits_per_step", "eval/return"):
+        tensorboard = {event.step: event.value for event in logged.Scalars(tag)}
+        assert history[tag].keys() == tensorboard.keys()
+        np.testing.assert_allclose(list(history[tag].values()), list(tensorboard.values()))
+
+
+def test_track_without_wandb_fails_before_the_run_starts(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "wandb", None)  # import wandb fails, as if not installed
+    script = load_script("sac")
+    with pytest.raises(ModuleNotFoundError, match=r"terl-wrappers\[track\]"):
+        script.main(script.Args(**tiny_args(tmp_path), track=True))
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("name", SCRIPT_NAMES)
+def test_every_script_takes_the_tracking_and_video_flags(name):
+    flags = ["--track", "--wandb-project-name", "p", "--wandb-entity", "e", "--capture-video"]
+    args = tyro.cli(load_script(name).Args, args=[*flags, "--capture-video-every", "3"])
+    assert (args.track, args.wandb_project_name, args.wandb_entity) == (True, "p", "e")
+    assert args.capture_video and args.capture_video_every == 3
+
+
+def test_capture_video_records_training_episodes_and_changes_nothing_learned(tmp_path):
+    script = load_script("sac")
+    plain = script.main(script.Args(**tiny_args(tmp_path / "plain")))
+    args = tiny_args(tmp_path / "video")
+    recorded = script.main(script.Args(**args, capture_video=True, capture_video_every=2))
+    assert recorded == plain  # rendering reads the physics, it does not change it
+    policies = [
+        load_policy(tmp_path / run / "cheetah-run__sac__seed1" / "model.pt")[0]
+        for run in ("plain", "video")
+    ]
+    for trained, again in zip(*(p.state_dict().values() for p in policies), strict=True):
+        assert torch.equal(trained, again)
+
+    # 4 episodes of 100 steps: 0 and 2 recorded, each from its first frame on.
+    videos = tmp_path / "video" / "cheetah-run__sac__seed1" / "videos"
+    assert sorted(v.name for v in videos.iterdir()) == [
+        "train-episode-0.mp4",
+        "train-episode-2.mp4",
+    ]
+    env = make_env("dm_control/cheetah-run-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    height, width, _ = env.render().shape
+    env.close()
+    for video in videos.iterdir():
+        with imageio.get_reader(video, format="FFMPEG") as reader:
+            # 101 frames recorded; moviepy writes 100 of them (its duration rounds down).
+            assert reader.count_frames() >= 100
+            assert reader.get_data(0).shape == (height, width, 3)
+
+
+class _TerminatesEveryStep(gym.Wrapper):
+    def step(self, action):
+        obs, reward, _, truncated, info = self.env.step(action)
+        return obs, reward, True, truncated, info
+
+
+def test_terl_actor_objective_drops_the_next_state_value_after_a_terminal_step(tmp_path):
+    env_id = "terl-test/TerminatingPendulum-v0"
+    if env_id not in gym.registry:
+        gym.register(env_id, entry_point=lambda **kw: _TerminatesEveryStep(gym.make("Pendulum-v1")))
+    script = load_script("sac_terl")
+    # Every transition ends its episode: gamma cannot matter, in the target nor in the objective.
+    runs = {}
+    for gamma in (0.0, 0.99):
+        args = tiny_args(
+            tmp_path / str(gamma), env_id=env_id, max_episode_steps=None, eval_episodes=1
+        )
+        script.main(script.Args(**args, gamma=gamma, alpha=1e-2))
+        runs[gamma] = torch.load(
+            tmp_path / str(gamma) / "TerminatingPendulum__sac_terl__seed1" / "model.pt",
+            weights_only=True,
+        )
+    for part in ("actor", "encoder_state"):
+        for name, weight in runs[0.0][part].items():
+            assert torch.equal(weight, runs[0.99][part][name]), (part, name)
+
+
 def test_run_folder_guards_against_overwrite_and_missing_checkpoints(tmp_path):
     script = load_script("sac")
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
@@ -219,6 +356,21 @@ def test_resume_refuses_settings_that_change_the_run_and_other_scripts_checkpoin
     summary = script.main(script.Args(**{**longer, "checkpoint_every": 300}, resume=True))
     assert summary["steps"] == 400
     assert len(scalars(tmp_path / "r")["charts/episodic_return"]) == 4  # steps 100 to 400
+
+
+def test_resume_with_networks_of_other_sizes_says_so_before_loading(tmp_path):
+    script = load_script("sac_terl")
+    args = tiny_args(tmp_path, total_timesteps=300, checkpoint_every=100, run_name="r")
+    script.main(script.Args(**args, hidden_dim=32, terl_hidden_dim=32))
+    # A checkpoint of a version where --hidden-dim set the entropy model's width too.
+    path = tmp_path / "r" / "checkpoint.pt"
+    checkpoint = torch.load(path, weights_only=False)
+    del checkpoint["args"]["terl_hidden_dim"]
+    torch.save(checkpoint, path)
+    with pytest.raises(ValueError, match="other sizes than this run's") as refused:
+        script.main(script.Args(**{**args, "total_timesteps": 400}, hidden_dim=32, resume=True))
+    assert "model.encoder.0.weight (32, 17) -> (256, 17)" in str(refused.value)
+    assert "--terl-hidden-dim" in str(refused.value)
 
 
 def test_a_run_killed_before_its_first_checkpoint_starts_again(tmp_path):

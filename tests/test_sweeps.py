@@ -583,6 +583,23 @@ def test_an_unreadable_checkpoint_fails_at_once(tmp_path, capsys):
     assert f"{damaged}: failed, 1 failed attempt(s): {reason}" in capsys.readouterr().out
 
 
+def test_an_unreadable_policy_fails_its_evaluation_at_once(tmp_path):
+    path = tiny_sweep(tmp_path, methods=("sac",))
+    path.write_text(path.read_text().replace("max_attempts = 2", "max_attempts = 3"))
+    spec = load_sweep(path)
+    (damaged,) = (run.name for run in spec.runs())
+    folder = spec.runs_dir / damaged
+    folder.mkdir(parents=True)
+    (folder / "summary.json").write_text('{"algorithm": "sac", "seed": 1}')
+    (folder / "model.pt").write_bytes(b"PK\x03\x04" + bytes(200))  # a torch file, cut off
+    assert main(["sweep", "report", str(path), "--no-progress"]) == 2  # nothing to report
+    # The same file would fail every attempt (3 before): one, then the reason.
+    (attempt,) = SweepState.load(spec.state_path).job("evaluations", damaged)["attempts"]
+    reason = attempt["error"].splitlines()[-1]
+    assert f"policy file {(folder / 'model.pt').resolve()} cannot be read" in reason
+    assert reason.endswith("then report with --retry-failed")
+
+
 def test_usage_errors_of_a_script_checked_only_when_it_runs_read_as_text(tmp_path, capsys):
     scripts = fake_scripts(tmp_path / "scripts")
     path = tiny_sweep(tmp_path, methods=("tyrousage",))

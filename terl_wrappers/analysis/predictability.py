@@ -16,6 +16,7 @@ negative, and only differences between runs under the same predictor mean someth
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import math
 import os
@@ -116,6 +117,16 @@ class Episodes:
         return tuple(np.concatenate(p).astype(np.float32) for p in parts)
 
 
+@functools.cache
+def _action_normalizer(env_id: str) -> ActionNormalizer:
+    """The action bounds of a task: one env made per task, not one per run."""
+    env = make_env(env_id)
+    try:
+        return ActionNormalizer(env.action_space)
+    finally:
+        env.close()
+
+
 def _read_episodes(run: RunInfo) -> Episodes:
     path = run.trajectories_path
     try:
@@ -125,9 +136,7 @@ def _read_episodes(run: RunInfo) -> Episodes:
         raise UnreadableFileError(f"{path}: not a readable trajectories file ({err})") from err
     if not run.env_id:
         raise ValueError(f"{run.folder}: the run's task id is unknown (no summary.json)")
-    env = make_env(run.env_id)
-    scaler = ActionNormalizer(env.action_space)
-    env.close()
+    scaler = _action_normalizer(run.env_id)
     normalized = np.stack([scaler.to_normalized(a) for a in actions]).astype(np.float32)
     return Episodes(states.astype(np.float32), normalized, lengths.astype(np.int64))
 

@@ -135,13 +135,18 @@ class RunInfo:
             policy: The policy file, if it is not ``folder/model.pt``.
 
         Raises:
-            ValueError: If the method or the task cannot be found out.
+            ValueError: If the method or the task cannot be found out, or ``summary.json`` is
+                corrupt.
         """
         folder = Path(folder)
         meta: dict[str, Any] = {}
         summary = folder / SUMMARY_FILE
         if summary.is_file() and policy is None:
-            meta.update(json.loads(summary.read_text()))
+            try:
+                meta.update(json.loads(summary.read_text()))
+            except (json.JSONDecodeError, UnicodeDecodeError, TypeError, ValueError) as err:
+                # TypeError/ValueError: valid JSON that is not an object (a list, a number).
+                raise ValueError(f"{summary} is not a run summary (a JSON object): {err}") from None
         policy_path = policy if policy is not None else folder / POLICY_FILE
         if ("algorithm" not in meta or "env_id" not in meta) and policy_path.is_file():
             try:

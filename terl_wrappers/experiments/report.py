@@ -29,6 +29,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from terl_wrappers.analysis.runs import POLICY_FILE
 from terl_wrappers.experiments.backends import Job
 from terl_wrappers.experiments.evaluation import settings_json
 from terl_wrappers.experiments.runner import (
@@ -42,7 +43,7 @@ from terl_wrappers.experiments.runner import (
 )
 from terl_wrappers.experiments.spec import RunSpec, SweepSpec, flag_tokens
 from terl_wrappers.experiments.state import SweepState, driver_lock, now
-from terl_wrappers.io import atomic_write_text
+from terl_wrappers.io import UnreadableFileError, atomic_write_text, load_torch_file
 
 EVALUATION_MODULE = "terl_wrappers.experiments.evaluation"
 
@@ -100,7 +101,20 @@ def _evaluation_plan(spec: SweepSpec, run: RunSpec, state: SweepState) -> JobPla
             compression.unlink(missing_ok=True)
         return job, resumed
 
-    return JobPlan(job, is_done, prepare, produced=lambda: all(p.is_file() for p in outputs))
+    def hopeless(resumed: bool) -> str | None:
+        policy = spec.runs_dir / run.name / POLICY_FILE
+        try:
+            load_torch_file(policy, what="policy file")
+        except (FileNotFoundError, UnreadableFileError) as err:
+            return (
+                f"{err}; no attempt can evaluate it. Train the run again (delete its folder and "
+                "run `terl sweep run`), then report with --retry-failed"
+            )
+        return None
+
+    return JobPlan(
+        job, is_done, prepare, produced=lambda: all(p.is_file() for p in outputs), hopeless=hopeless
+    )
 
 
 def merge_csvs(parts: Sequence[Path], output: Path) -> Path | None:

@@ -28,6 +28,7 @@ from terl_wrappers.rl.run import (
     RunLogger,
     finish,
     make_envs,
+    record_training_video,
     setup_torch,
 )
 from terl_wrappers.rl.sequence_prior import CompressionCost
@@ -55,6 +56,7 @@ __all__ = [
     "load_checkpoint",
     "load_policy",
     "make_envs",
+    "record_training_video",
     "save_checkpoint",
     "save_policy",
     "setup_torch",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -73,6 +74,17 @@ class SACArgs:
     """write losses and SPS to TensorBoard every this many steps"""
     progress: bool = True
     """show a progress bar"""
+    capture_video: bool = False
+    """record training episodes of the training env as MP4 into the run folder's videos/"""
+    capture_video_every: int = 50
+    """with --capture-video, record training episodes 0, N, 2N, ... (N = this)"""
+    track: bool = False
+    """sync the TensorBoard scalars and these arguments to Weights & Biases (the track extra;
+    WANDB_MODE=offline keeps the run on disk, in the run folder's wandb/)"""
+    wandb_project_name: str = "terl-wrappers"
+    """Weights & Biases project of --track"""
+    wandb_entity: str | None = None
+    """Weights & Biases team or user of --track; None: the logged-in user's default"""
 
     RESUMABLE: ClassVar[frozenset[str]] = frozenset(
         {
@@ -81,6 +93,11 @@ class SACArgs:
             "checkpoint_every",
             "log_every",
             "progress",
+            "capture_video",
+            "capture_video_every",
+            "track",
+            "wandb_project_name",
+            "wandb_entity",
             "torch_threads",
             "device",
             "resume",
@@ -92,7 +109,12 @@ class SACArgs:
     what it learns (every other field must match the checkpoint's)."""
 
     def validate(self) -> None:
-        """Raise ValueError for settings that cannot work."""
+        """Raise ValueError for settings that cannot work.
+
+        Raises:
+            ValueError: For a setting out of its range.
+            ModuleNotFoundError: For ``--track`` without Weights & Biases installed.
+        """
         positive = (
             "total_timesteps",
             "buffer_size",
@@ -104,6 +126,7 @@ class SACArgs:
             "checkpoint_every",
             "log_every",
             "hidden_dim",
+            "capture_video_every",
         )
         for name in positive:
             if getattr(self, name) < 1:
@@ -122,6 +145,12 @@ class SACArgs:
             raise ValueError("--tau must be in (0, 1]")
         if self.max_episode_steps is not None and self.max_episode_steps < 1:
             raise ValueError("--max-episode-steps must be positive")
+        # Found before the run starts, not after minutes of set-up.
+        if self.track and importlib.util.find_spec("wandb") is None:
+            raise ModuleNotFoundError(
+                "--track syncs to Weights & Biases, which is not installed: "
+                "pip install 'terl-wrappers[track]' (or pip install wandb)"
+            )
 
     def default_run_name(self, script: str) -> str:
         """``<task>__<script>__seed<seed>``, e.g. ``walker-walk__sac_terl__seed1``."""

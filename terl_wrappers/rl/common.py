@@ -391,6 +391,21 @@ def load_checkpoint(
                 f"--resume: {path} is at step {ckpt['step']}, not below --total-timesteps "
                 f"{args.total_timesteps}; pass a larger --total-timesteps to continue"
             )
+    # Before any state changes: a network of another size would fail halfway, in torch's terms.
+    resized = [
+        f"{name}.{key} {tuple(saved.shape)} -> {tuple(mine.shape)}"
+        for name, obj in stateful.items()
+        if isinstance(obj, nn.Module)
+        for key, mine in obj.state_dict().items()
+        if (saved := ckpt["state"][name].get(key)) is not None and saved.shape != mine.shape
+    ]
+    if resized:
+        raise ValueError(
+            f"--resume: the networks in {path} have other sizes than this run's:\n  "
+            + "\n  ".join(resized[:4])
+            + "\nresume with the run's sizes. A checkpoint written before --terl-hidden-dim and "
+            "--rpc-hidden-dim existed took their width from --hidden-dim: pass it to them too"
+        )
     for name, obj in stateful.items():
         if isinstance(obj, torch.Tensor):
             with torch.no_grad():

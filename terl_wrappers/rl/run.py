@@ -7,14 +7,15 @@ from __future__ import annotations
 
 import dataclasses
 import fcntl
+import secrets
 import time
+import warnings
 from pathlib import Path
 from typing import Any, TextIO
 
 import gymnasium as gym
 import numpy as np
 import torch
-from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from terl_wrappers.envs import make_env
@@ -42,6 +43,9 @@ class RunFolder:
     * ``model.pt``: the final policy (read by :func:`terl_wrappers.rl.load_policy`);
     * ``eval_trajectories.npz``: the final evaluation's states, actions and rewards;
     * ``summary.json``: the final numbers;
+    * ``videos/train-episode-<n>.mp4``: training episodes, under ``--capture-video``;
+    * ``wandb_id``: the id of the Weights & Biases run of ``--track`` (its files are in
+      ``wandb/`` beside the run folders);
     * ``.lock``: held while a process runs the run, so that no second one starts or resumes it.
 
     A folder with neither a checkpoint nor a summary holds what a run stopped before its first
@@ -144,9 +148,44 @@ def make_envs(args: SACArgs) -> tuple[gym.Env[Any, Any], gym.Env[Any, Any], Acti
         ValueError: If an action bound is infinite.
     """
     kwargs = {"max_episode_steps": args.max_episode_steps} if args.max_episode_steps else {}
-    env = make_env(args.env_id, **kwargs)
+    # Rendering reads the physics without changing it: a recorded run learns the same weights.
+    render_mode = "rgb_array" if args.capture_video else None
+    env = make_env(args.env_id, render_mode=render_mode, **kwargs)
     eval_env = make_env(args.env_id, **kwargs)
     return env, eval_env, ActionNormalizer(env.action_space, require_bounds=True)
+
+
+def record_training_video(
+    env: gym.Env[Any, Any], folder: RunFolder, every: int, *, first_episode: int = 0
+) -> gym.Env[Any, Any]:
+    """Record training episodes ``0, every, 2 * every, ...`` as ``videos/train-episode-<n>.mp4``.
+
+    ``env`` must render ``rgb_array`` frames (``make_envs`` makes it so under
+    ``--capture-video``). A video is written when the next episode starts, or when ``env``
+    closes. A resumed run numbers its episodes on from ``first_episode`` and records again what
+    the interrupted run had not finished writing.
+    """
+    with warnings.catch_warnings():  # a resumed run's folder holds videos already, on purpose
+        warnings.simplefilter("ignore")
+        recorder = _TrainingVideo(
+            env,
+            str(folder.path / "videos"),
+            episode_trigger=lambda episode: episode % every == 0,
+            name_prefix="train",
+            disable_logger=True,
+        )
+    recorder.episode_id = first_episode - 1  # RecordVideo counts resets from here
+    return recorder
+
+
+class _TrainingVideo(gym.wrappers.RecordVideo):
+    """``RecordVideo`` that does not write the lone first frame of an episode never stepped
+    (a script resets after its last episode too)."""
+
+    def close(self) -> None:
+        if self.recording and len(self.recorded_frames) <= 1:
+            self.recording, self.recorded_frames = False, []
+        super().close()
 
 
 class RunCheckpoint:
@@ -222,12 +261,18 @@ class RunLogger:
 
     Attributes:
         writer: The TensorBoard ``SummaryWriter`` of the run's folder.
+        tracking: The Weights & Biases run under ``--track``, else ``None``.
         progress: The tqdm progress bar over environment steps.
         last_return: Raw return of the last finished training episode (NaN before the first).
         last_eval: Mean return of the last evaluation (NaN before the first).
     """
 
     def __init__(self, folder: RunFolder, args: SACArgs, start_step: int) -> None:
+        # Imported here: TensorBoard takes about 0.4 s that a script's --help does not need.
+        from torch.utils.tensorboard import SummaryWriter
+
+        # Before the SummaryWriter: Weights & Biases syncs the writers created after it starts.
+        self.tracking = start_tracking(folder, args) if args.track else None
         self.writer = SummaryWriter(
             str(folder.path), purge_step=start_step + 1 if folder.resume else None
         )
@@ -279,9 +324,41 @@ class RunLogger:
         )
 
     def close(self) -> None:
-        """Close the progress bar and flush the TensorBoard logs."""
+        """Close the progress bar, flush the TensorBoard logs and end the tracked run."""
         self.progress.close()
         self.writer.close()
+        if self.tracking is not None:
+            self.tracking.finish()
+
+
+def start_tracking(folder: RunFolder, args: SACArgs) -> Any:
+    """Start (or, on resume, continue) the Weights & Biases run of ``--track``.
+
+    Its TensorBoard scalars are synced, its arguments are the run's config. The run's id is kept
+    in ``wandb_id`` in the run folder, so that a resumed run goes on in the same W&B run.
+    W&B's files go to ``wandb/`` in the output folder, beside the run folders;
+    ``WANDB_MODE=offline`` writes the run there only (``wandb sync`` uploads it later).
+
+    Returns:
+        The ``wandb`` run.
+    """
+    import wandb  # the track extra; SACArgs.validate has checked that it is installed
+
+    id_file = folder.path / "wandb_id"
+    if not (folder.resume and id_file.is_file()):
+        id_file.write_text(secrets.token_hex(8))  # W&B ids: letters and digits
+    return wandb.init(
+        project=args.wandb_project_name,
+        entity=args.wandb_entity,
+        name=folder.path.name,
+        id=id_file.read_text().strip(),
+        resume="allow",
+        config=dataclasses.asdict(args),
+        sync_tensorboard=True,
+        # Beside the run folders, not in one: W&B copies the TensorBoard files of the run
+        # folder into its own, which would copy itself again and again.
+        dir=str(folder.path.parent),
+    )
 
 
 def finish(
