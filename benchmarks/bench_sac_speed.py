@@ -1,8 +1,9 @@
 """Training speed of CleanRL's SAC against the project's four scripts, in one run.
 
 Measures env steps per second during the update phase (one env step and one gradient update of
-the critics per step, after ``learning_starts``) on dm_control/cheetah-run-v0, CPU, batch 256,
-for these contenders, run as subprocesses with the same ``learning_starts`` and total steps:
+the critics per step, after ``learning_starts``) on dm_control/cheetah-run-v0, batch 256, on the
+CPU (or on CUDA: ``--device cuda``), for these contenders, run as subprocesses with the same
+``learning_starts`` and total steps:
 
   * CleanRL 1.2.0's ``sac_continuous_action.py``, downloaded from PyPI at run time (we may not
     commit it; the wheel is cached in ``benchmarks/.cache/``, the script's sha256 is checked) and
@@ -35,6 +36,7 @@ Run, from the repository root (needs the ``sb3`` extra: CleanRL uses SB3's Repla
 
     python benchmarks/bench_sac_speed.py [--steps 3000] [--learning-starts 2000] [--repeats 3]
         [--threads 1] [--only sac.py sac_lzsac.py sac_rpc.py] [--baseline TREE]
+        [--device cuda]
 
 ``--baseline TREE`` adds the sac.py and sac_terl.py of another tree of the project (say
 ``git archive <commit> | tar -x -C TREE``), importing that tree's package, to compare two
@@ -194,7 +196,11 @@ def patch(source: str) -> str:
 
 
 def contenders(
-    cleanrl_script: Path, learning_starts: int, threads: int, baseline: Path | None = None
+    cleanrl_script: Path,
+    learning_starts: int,
+    threads: int,
+    baseline: Path | None = None,
+    device: str = "cpu",
 ) -> list[Contender]:
     """Every contender, each run in its own working directory (where it writes its logs).
 
@@ -206,14 +212,15 @@ def contenders(
 
     def cleanrl(total: int) -> list[str]:
         script = [sys.executable, str(cleanrl_script)]
-        return [*script, *common, f"--total-timesteps={total}", "--cuda", "False"]
+        cuda = "True" if device == "cuda" else "False"
+        return [*script, *common, f"--total-timesteps={total}", "--cuda", cuda]
 
     def project(name: str, tree: Path = ROOT) -> Callable[[int], list[str]]:
         script = [sys.executable, str(tree / "cleanrl_scripts" / f"{name}.py")]
         flags = ["--eval-every", NEVER, "--eval-episodes", "1"]
         flags += ["--checkpoint-every", NEVER]
         flags += ["--log-every", str(LOG_EVERY), "--output-dir", ".", "--run-name", "run"]
-        flags += ["--no-progress", "--device", "cpu", "--torch-threads", str(threads)]
+        flags += ["--no-progress", "--device", device, "--torch-threads", str(threads)]
 
         def command(total: int) -> list[str]:
             return [*script, *common, f"--total-timesteps={total}", *flags]
@@ -304,6 +311,12 @@ def table(runs: list[Contender], sps: dict[str, list[float]]) -> str:
     return "\n".join(lines)
 
 
+def device_name(device: str) -> str:
+    if device == "cuda":
+        return f"CUDA ({torch.cuda.get_device_name(0)})"
+    return "the CPU"
+
+
 def cpu_model() -> str:
     cpuinfo = Path("/proc/cpuinfo")
     lines = cpuinfo.read_text().splitlines() if cpuinfo.is_file() else []
@@ -318,7 +331,7 @@ def report(body: str, args: argparse.Namespace, span: tuple[int, int]) -> str:
         f"## {now}\n\n"
         f"- Machine: {len(os.sched_getaffinity(0))} CPU cores (`nproc`), `{cpu_model()}`, "
         f"load average {os.getloadavg()[0]:.2f} at the start\n"
-        f"- torch {torch.__version__} on the CPU, torch threads: {threads}\n"
+        f"- torch {torch.__version__} on {device_name(args.device)}, torch threads: {threads}\n"
         f"- {ENV_ID}, batch {BATCH_SIZE}, learning_starts {args.learning_starts}, "
         f"{args.steps} update steps per run, SPS over TensorBoard steps {span[0]}..{span[1]}, "
         f"median of {args.repeats} interleaved repeats\n"
@@ -357,7 +370,15 @@ def main() -> None:
         help="also run sac.py and sac_terl.py of this tree of the project (e.g. the git archive "
         "of an older commit), to compare two versions in one run",
     )
+    parser.add_argument(
+        "--device",
+        choices=("cpu", "cuda"),
+        default="cpu",
+        help="where every contender trains (CleanRL's --cuda, the scripts' --device)",
+    )
     args = parser.parse_args()
+    if args.device == "cuda" and not torch.cuda.is_available():
+        parser.error("--device cuda: no CUDA device here")
     if args.learning_starts < BATCH_SIZE:
         parser.error(f"--learning-starts must be at least the batch size {BATCH_SIZE}")
     span = window(args.learning_starts, args.steps)
@@ -369,7 +390,7 @@ def main() -> None:
         script = Path(tmp) / "sac_continuous_action.py"
         script.write_text(patch(cleanrl_source()))
         baseline = args.baseline.resolve() if args.baseline is not None else None
-        runs = contenders(script, args.learning_starts, args.threads, baseline)
+        runs = contenders(script, args.learning_starts, args.threads, baseline, args.device)
         if args.only:
             unknown = set(args.only) - {contender.name for contender in runs}
             if unknown:
