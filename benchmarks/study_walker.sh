@@ -4,13 +4,68 @@
 # installed editable) never reach running jobs. Rerunning it resumes: finished runs are skipped,
 # interrupted ones continue from their checkpoints. Then it writes both sweeps' reports.
 #
-#   bash benchmarks/study_walker.sh [OUT] [COMMIT]      # default: ~/terl-study, HEAD
+#   bash benchmarks/study_walker.sh [OUT] [COMMIT]   # restore, train, report (OUT: ~/terl-study)
+#   bash benchmarks/study_walker.sh --archive [OUT]  # keep OUT's finished runs in the repository
+#   bash benchmarks/study_walker.sh --restore [OUT]  # copy the archived runs OUT lacks into it
 #
 # The runs go to OUT/walker and OUT/walker-sb3, two at a time, one torch thread each, at nice 19.
+#
+# The study takes longer than one sitting, and OUT may not outlive the machine. So finished runs
+# are archived in the repository (benchmarks/results/study_walker/SWEEP/RUN/: the run's policy,
+# final evaluation trajectories, summary and TensorBoard log, not its checkpoint; SWEEP/logs/:
+# its training log), and a start first copies the archived runs that OUT lacks back into it,
+# where the sweeps skip them as finished. STUDY_ARCHIVE names another archive folder.
+# Every run of the study is trained by the code of one commit, STUDY_COMMIT, unless COMMIT says
+# otherwise: runs trained by other code would not compare.
 set -euo pipefail
-out=${1:-$HOME/terl-study}
-commit=${2:-HEAD}
+STUDY_COMMIT=fa177b5
 repo=$(git -C "$(dirname "$0")" rev-parse --show-toplevel)
+archive=${STUDY_ARCHIVE:-$repo/benchmarks/results/study_walker}
+sweeps=(walker walker-sb3)
+
+archive_finished_runs() {
+  local out=$1 sweep run name
+  for sweep in "${sweeps[@]}"; do
+    for run in "$out/$sweep"/runs/*/; do
+      name=$(basename "$run")
+      [ -f "$run/summary.json" ] && [ ! -f "$archive/$sweep/$name/summary.json" ] || continue
+      # Copied beside, then renamed: an interrupted copy is never taken for a finished run.
+      mkdir -p "$archive/$sweep/$name.partial" "$archive/$sweep/logs"
+      find "$run" -maxdepth 1 -type f ! -name checkpoint.pt ! -name .lock \
+        -exec cp -p {} "$archive/$sweep/$name.partial/" \;
+      cp -p "$out/$sweep/logs/$name.log" "$archive/$sweep/logs/"
+      rm -rf "${archive:?}/$sweep/$name"
+      mv "$archive/$sweep/$name.partial" "$archive/$sweep/$name"
+      echo "archived $sweep/$name ($(du -sh "$archive/$sweep/$name" | cut -f1))"
+    done
+  done
+}
+
+restore_archived_runs() {
+  local out=$1 sweep run name target
+  for sweep in "${sweeps[@]}"; do
+    for run in "$archive/$sweep"/*/; do
+      name=$(basename "$run")
+      [ -d "$run" ] && [ "$name" != logs ] && [[ "$name" != *.partial ]] || continue
+      target="$out/$sweep/runs/$name"
+      [ -f "$target/summary.json" ] && continue
+      rm -rf "$target"
+      mkdir -p "$target" "$out/$sweep/logs"
+      cp -pR "$run". "$target/"
+      [ -f "$out/$sweep/logs/$name.log" ] || cp -p "$archive/$sweep/logs/$name.log" "$out/$sweep/logs/"
+      echo "restored $sweep/$name from the archive"
+    done
+  done
+}
+
+case "${1:-}" in
+  --archive) archive_finished_runs "${2:-$HOME/terl-study}"; exit 0 ;;
+  --restore) restore_archived_runs "${2:-$HOME/terl-study}"; exit 0 ;;
+esac
+
+out=${1:-$HOME/terl-study}
+commit=${2:-$STUDY_COMMIT}
+restore_archived_runs "$out"
 sha=$(git -C "$repo" rev-parse --short "$commit")
 code="$out/code-$sha"
 if [ ! -d "$code" ]; then
@@ -28,3 +83,5 @@ terl sweep run sweeps/study_walker_sb3.toml --output-dir "$out/walker-sb3" \
   --scripts-dir "$code/examples" --jobs 2 --no-progress
 terl sweep report sweeps/study_walker.toml --output-dir "$out/walker" --jobs 2 --no-progress
 terl sweep report sweeps/study_walker_sb3.toml --output-dir "$out/walker-sb3" --jobs 2 --no-progress
+# The claims' comparisons are analysis, not training: the repository's code computes them.
+PYTHONPATH="$repo" python "$repo/benchmarks/study_walker_claims.py" "$out" -o "$out/claims.md"

@@ -243,6 +243,52 @@ def _compress(args: argparse.Namespace) -> int:
     return skipped.exit_status()
 
 
+def _add_predictability(sub: argparse._SubParsersAction, arguments: bool) -> None:
+    p = sub.add_parser(
+        "predictability",
+        help="bits per step of each run's actions, own and shared predictor",
+        formatter_class=_formatter,
+        description=(
+            "Per task, train one shared predictor q(a_t | z_t, z_t+1, a_t-1) on the first half\n"
+            "of every run's final evaluation episodes (eval_trajectories.npz) and score the\n"
+            "second half: bits per step, -log2 q averaged over steps (lower = more predictable).\n"
+            "TERL runs are scored under their own predictor too. The shared predictor compares\n"
+            "methods; a run's own predictor does not (each learned on its own policy). One row\n"
+            "per run:\n\n  run,task,method,seed,own_bits,shared_bits,steps"
+        ),
+        epilog=(
+            "example:\n  terl predictability runs/ -o results/predictability.csv\n"
+            "next: terl compare --robustness results/robustness.csv --predictability "
+            "results/predictability.csv --method sac_terl --baseline sac"
+        ),
+    )
+    if not arguments:
+        return
+    p.add_argument("runs", nargs="+", help=_RUNS_HELP + " (each needs eval_trajectories.npz)")
+    p.add_argument(
+        "-o", "--output", default="predictability.csv", help="the CSV (default: %(default)s)"
+    )
+    p.add_argument(
+        "--epochs", type=float, default=20.0, help="passes of each shared predictor (%(default)s)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="seeds the shared predictors (%(default)s)")
+    p.set_defaults(handler=_predictability)
+
+
+def _predictability(args: argparse.Namespace) -> int:
+    from terl_wrappers.analysis.predictability import (
+        measure_predictability,
+        predictability_table,
+        write_predictability,
+    )
+
+    results = measure_predictability(args.runs, epochs=args.epochs, seed=args.seed)
+    path = write_predictability(results, args.output)
+    print(f"{path}: {len(results)} run(s)\n")
+    print(predictability_table(results))
+    return 0
+
+
 def _add_plot(sub: argparse._SubParsersAction, arguments: bool) -> None:
     p = sub.add_parser(
         "plot",
@@ -411,6 +457,78 @@ def _tables(args: argparse.Namespace) -> int:
     if args.print:
         print(path.read_text())
     print(path)
+    return 0
+
+
+def _add_compare(sub: argparse._SubParsersAction, arguments: bool) -> None:
+    p = sub.add_parser(
+        "compare",
+        help="one method against another: differences with 90%% CIs over seeds, and verdicts",
+        formatter_class=_formatter,
+        description=(
+            "Per run (seed): unperturbed return and performance kept under each perturbation\n"
+            "(--robustness), bzip2 bytes per trajectory (--compression), bits per step under\n"
+            "the shared predictor (--predictability). Prints mean(METHOD) - mean(BASELINE)\n"
+            "per metric with Welch's 90% interval: better or worse when the whole interval\n"
+            "lies on one side of zero, else cannot be told."
+        ),
+        epilog=(
+            "example (the files terl sweep report writes):\n  terl compare --robustness "
+            "report/robustness.csv --compression report/compression.csv \\\n"
+            "    --predictability report/predictability.csv --method sac_terl --baseline sac"
+        ),
+    )
+    if not arguments:
+        return
+    from terl_wrappers.analysis.comparison import METRICS
+
+    p.add_argument("--robustness", required=True, help="robustness CSV (terl evaluate)")
+    p.add_argument("--compression", help="compression CSV (terl compress)")
+    p.add_argument("--predictability", help="predictability CSV (terl predictability)")
+    p.add_argument("--method", required=True, help="the method compared, e.g. sac_terl")
+    p.add_argument("--baseline", required=True, help="the method it is compared with, e.g. sac")
+    p.add_argument(
+        "--metrics",
+        nargs="+",
+        choices=list(METRICS),
+        metavar="METRIC",
+        help=f"of {', '.join(METRICS)} (default: every one the inputs hold)",
+    )
+    p.add_argument("--task", help="the task, if the CSVs hold several (e.g. walker-walk)")
+    p.add_argument("-o", "--output", help="also write the table to this Markdown file")
+    p.add_argument(
+        "--confidence", type=float, default=0.9, help="the intervals' level (%(default)s)"
+    )
+    p.set_defaults(handler=_compare)
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from terl_wrappers.analysis import read_compression, read_results
+    from terl_wrappers.analysis.comparison import METRICS, compare, comparison_table, run_metrics
+    from terl_wrappers.analysis.predictability import read_predictability
+    from terl_wrappers.io import atomic_write_text
+
+    runs = run_metrics(
+        read_results(args.robustness),
+        read_compression(args.compression) if args.compression else (),
+        read_predictability(args.predictability) if args.predictability else (),
+    )
+    # By default, the metrics that both methods' runs hold.
+    sides = (args.method, args.baseline)
+    held = [{n for r in runs if r.method == m for n in r.values} for m in sides]
+    metrics = args.metrics or [name for name in METRICS if name in held[0] & held[1]]
+    if not metrics:
+        raise ValueError(f"the inputs hold no metric of both {args.method!r} and {args.baseline!r}")
+    table = comparison_table(
+        [
+            compare(runs, args.method, args.baseline, m, task=args.task, confidence=args.confidence)
+            for m in metrics
+        ]
+    )
+    print(table, end="")
+    if args.output:
+        atomic_write_text(args.output, table)
+        print(args.output)
     return 0
 
 
@@ -676,6 +794,8 @@ _COMMANDS: dict[str, Callable[[argparse._SubParsersAction, bool], None]] = {
     "compress": _add_compress,
     "plot": _add_plot,
     "tables": _add_tables,
+    "predictability": _add_predictability,
+    "compare": _add_compare,
     "video": _add_video,
     "sweep": _add_sweep,
 }
@@ -701,8 +821,10 @@ def build_parser(commands: Collection[str] | None = None) -> argparse.ArgumentPa
             "the whole chain on a folder of runs:\n"
             "  terl evaluate runs/ -o results/robustness.csv\n"
             "  terl compress runs/ -o results/compression.csv\n"
+            "  terl predictability runs/ -o results/predictability.csv\n"
             "  terl tables --runs runs/ --robustness results/robustness.csv "
             "--compression results/compression.csv -o results/tables.md\n"
+            "  terl compare --robustness results/robustness.csv --method sac_terl --baseline sac\n"
             "  terl plot learning runs/ -o figures/learning_curves\n"
             "  terl plot robustness results/robustness.csv -o figures/robustness\n"
             "  terl video runs/walker-walk__sac_terl__seed1 -o figures/terl_walker.mp4\n"

@@ -14,11 +14,12 @@ import pytest
 import torch
 from torch.utils.tensorboard import SummaryWriter
 
-from terl_wrappers.analysis import compression, plots, robustness, tables
+from terl_wrappers.analysis import comparison, compression, plots, robustness, tables
 from terl_wrappers.analysis.compression import CompressionResult
+from terl_wrappers.analysis.predictability import RunBits
 from terl_wrappers.analysis.robustness import EpisodeResult
 from terl_wrappers.analysis.runs import RunInfo, find_runs, task_label, task_name, torch_threads
-from terl_wrappers.analysis.stats import average_ci, mean_ci
+from terl_wrappers.analysis.stats import average_ci, difference_ci, mean_ci
 from terl_wrappers.rl import Policy, SquashedGaussianActor, save_policy
 
 CHEETAH = "dm_control/cheetah-run-v0"
@@ -132,6 +133,94 @@ def test_average_ci_weighs_tasks_equally_and_ignores_the_spread_between_them():
     # Only the first group varies: sem = sqrt(2 / 2) / 2, dof = 1.
     assert half == pytest.approx(6.3137515 * 0.5)
     assert math.isnan(average_ci([[1.0], [2.0, 3.0]])[1])
+
+
+def test_difference_ci_is_welchs_interval():
+    from scipy import stats as scipy_stats
+
+    a, b = [3.0, 4.5, 9.0], [1.0, 2.0, 3.1, 2.2]
+    diff, half = difference_ci(a, b)
+    welch = scipy_stats.ttest_ind(a, b, equal_var=False).confidence_interval(0.9)
+    assert diff == pytest.approx(np.mean(a) - np.mean(b))
+    assert (diff - half, diff + half) == pytest.approx((welch.low, welch.high))
+    assert difference_ci([1.0, 1.0], [0.0, 0.0]) == (1.0, 0.0)
+    assert math.isnan(difference_ci([1.0], [2.0, 3.0])[1])
+    with pytest.raises(ValueError, match="each sample"):
+        difference_ci([], [1.0])
+
+
+# --------------------------------------------------------------------------------- comparisons
+def _episodes(run, method, seed, returns_by_level):
+    return [
+        EpisodeResult(run, "walker-walk", method, seed, pert, level, episode, value, 1000)
+        for (pert, level), values in returns_by_level.items()
+        for episode, value in enumerate(values)
+    ]
+
+
+def test_run_metrics_scores_each_run_against_its_own_baseline():
+    rows = _episodes("a1", "a", 1, {("none", 0.0): [100.0, 300.0], ("mass", 0.5): [100.0]})
+    rows += _episodes("a1", "a", 1, {("mass", 1.5): [50.0], ("obs_noise", 0.1): [150.0]})
+    rows += _episodes("b1", "b", 1, {("none", 0.0): [0.0], ("mass", 0.5): [5.0]})
+    packed = [
+        CompressionResult("a1", "walker-walk", "a", 1, e, 1000, 9, n, "bzip2", 1)
+        for e, n in enumerate((1000, 3000))
+    ]
+    bits = [RunBits("b1", "walker-walk", "b", 1, math.nan, -3.5, 900)]
+
+    metrics = {m.run: m for m in comparison.run_metrics(rows, packed, bits)}
+
+    # a1: baseline 200; mass levels 100 and 50 -> 37.5 %; observation noise 150 -> 75 %.
+    assert metrics["a1"].values == {
+        "return": 200.0,
+        "kept_mass": 37.5,
+        "kept_obs_noise": 75.0,
+        "bzip2_bytes": 2000.0,
+    }
+    # b1's baseline is 0: no percentage of it.
+    assert metrics["b1"].values == {"return": 0.0, "shared_bits": -3.5}
+    assert (metrics["b1"].method, metrics["b1"].seed) == ("b", 1)
+
+
+def _runs(metric, a_values, b_values):
+    return [
+        comparison.RunMetrics(f"{m}{i}", "walker-walk", m, i, {metric: v})
+        for m, values in (("a", a_values), ("b", b_values))
+        for i, v in enumerate(values)
+    ]
+
+
+@pytest.mark.parametrize(
+    ("metric", "a_values", "verdict"),
+    [
+        ("return", [10.0, 11.0, 12.0], "better"),
+        ("return", [0.0, 1.0, 2.0], "worse"),
+        ("return", [0.0, 6.0, 12.0], "cannot be told"),
+        ("bzip2_bytes", [0.0, 1.0, 2.0], "better"),  # fewer bytes is better
+        ("shared_bits", [10.0, 11.0, 12.0], "worse"),
+        ("return", [10.0], "cannot be told (fewer than 2 seeds)"),
+    ],
+)
+def test_compare_judges_by_the_side_of_zero_the_interval_lies_on(metric, a_values, verdict):
+    result = comparison.compare(_runs(metric, a_values, [5.0, 5.5, 6.0]), "a", "b", metric)
+    assert result.difference == pytest.approx(np.mean(a_values) - 5.5)
+    assert result.verdict == verdict
+    table = comparison.comparison_table([result])
+    assert "| `a` | `b` |" in table and table.rstrip().endswith(f"| {verdict} |")
+
+
+def test_compare_refuses_what_it_cannot_compare():
+    runs = _runs("return", [1.0, 2.0], [3.0, 4.0])
+    with pytest.raises(ValueError, match="unknown metric 'speed'"):
+        comparison.compare(runs, "a", "b", "speed")
+    with pytest.raises(ValueError, match="no run of 'c'"):
+        comparison.compare(runs, "c", "b", "return")
+    with pytest.raises(ValueError, match="no run of 'a' on 'walker-walk' has the metric"):
+        comparison.compare(runs, "a", "b", "bzip2_bytes")
+    other_task = [*runs, comparison.RunMetrics("x", "cheetah-run", "a", 1, {"return": 1.0})]
+    with pytest.raises(ValueError, match="2 tasks"):
+        comparison.compare(other_task, "a", "b", "return")
+    assert comparison.compare(other_task, "a", "b", "return", task="walker-walk").difference == -2
 
 
 # -------------------------------------------------------------------------------- compression

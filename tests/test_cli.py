@@ -306,6 +306,61 @@ def test_evaluate_and_compress_skip_a_run_they_cannot_read(runs, tmp_path, capsy
     assert main(["compress", str(runs), "-o", str(csv)]) == 0  # the npz files are fine
 
 
+def test_predictability_scores_every_run_and_feeds_compare(runs, tmp_path, capsys):
+    from terl_wrappers.analysis.predictability import read_predictability
+
+    csv = tmp_path / "predictability.csv"
+    assert main(["predictability", str(runs), "-o", str(csv), "--epochs", "2"]) == 0
+    rows = read_predictability(csv)
+    assert sorted(r.run for r in rows) == sorted(p.name for p in runs.iterdir())
+    # Each run's second evaluation episode (of 20 steps) is scored: its 19 transitions.
+    assert all(r.steps == 19 and np.isfinite(r.shared_bits) for r in rows)
+    assert all(np.isnan(r.own_bits) for r in rows)  # these runs have no predictor of their own
+    printed = capsys.readouterr().out
+    assert printed.startswith(f"{csv}: 4 run(s)") and "| Cheetah Run | TERL |" in printed
+
+    robustness = tmp_path / "robustness.csv"
+    evaluate = ["evaluate", str(runs), "-o", str(robustness), "--perturbations", "mass"]
+    evaluate += ["--mass-scales", "0.5", "--episodes", "1", "--max-episode-steps", "4"]
+    assert main([*evaluate, "--no-progress"]) == 0
+    compare = ["compare", "--robustness", str(robustness), "--predictability", str(csv)]
+    assert main([*compare, "--method", "sac_terl", "--baseline", "sac"]) == 0
+    table = capsys.readouterr().out
+    assert "| Cheetah Run | bits per step, shared predictor | `sac_terl` | `sac` |" in table
+
+
+def test_compare_prints_each_metric_and_writes_the_table(tmp_path, capsys):
+    from terl_wrappers.analysis.robustness import COLUMNS, EpisodeResult
+
+    rows = [",".join(COLUMNS)]
+    for method, returns in (("sac_terl", (50.0, 52.0, 54.0)), ("sac", (40.0, 41.0, 42.0))):
+        for seed, value in enumerate(returns, start=1):
+            for pert, level, kept in (("none", 0.0, 1.0), ("mass", 0.5, 0.5)):
+                run = f"cheetah-run__{method}__seed{seed}"
+                result = EpisodeResult(
+                    run, "cheetah-run", method, seed, pert, level, 0, value * kept, 9
+                )
+                rows.append(",".join(result.to_row()))
+    csv = tmp_path / "robustness.csv"
+    csv.write_text("\n".join(rows) + "\n")
+    md = tmp_path / "compare.md"
+
+    args = ["compare", "--robustness", str(csv), "--method", "sac_terl", "--baseline", "sac"]
+    assert main([*args, "-o", str(md)]) == 0
+
+    printed = capsys.readouterr().out
+    assert md.read_text() in printed
+    lines = md.read_text().splitlines()
+    assert len(lines) == 4  # header, rule, return, kept under mass change
+    assert lines[2].startswith("| Cheetah Run | return (unperturbed) | `sac_terl` | `sac` |")
+    assert "| 11 [" in lines[2] and lines[2].endswith("| better |")  # 52 - 41
+    assert "| 0 [" in lines[3] and lines[3].endswith("| cannot be told |")  # both keep 50%
+    assert main([*args, "--metrics", "bzip2_bytes"]) == 2
+    assert "has the metric 'bzip2_bytes'" in capsys.readouterr().err
+    assert main([*args[:-1], "ppo"]) == 2
+    assert "no metric of both 'sac_terl' and 'ppo'" in capsys.readouterr().err
+
+
 def test_errors_for_missing_inputs(runs, tmp_path, capsys):
     assert main(["evaluate", str(tmp_path / "nothing"), "-o", str(tmp_path / "r.csv")]) == 2
     assert "terl evaluate: error:" in capsys.readouterr().err
@@ -328,10 +383,17 @@ def test_help_explains_every_command():
         check=True,
         timeout=120,
     )
-    for command in ("evaluate", "compress", "plot", "tables", "video"):
+    for command in ("evaluate", "compress", "predictability", "plot", "tables", "compare"):
         assert command in result.stdout
     assert "terl evaluate runs/ -o results/robustness.csv" in result.stdout
-    for command in (["evaluate"], ["compress"], ["plot", "learning"], ["tables"], ["video"]):
+    for command in (
+        ["evaluate"],
+        ["compress"],
+        ["plot", "learning"],
+        ["tables"],
+        ["compare"],
+        ["video"],
+    ):
         with pytest.raises(SystemExit) as exit_info:
             main([*command, "--help"])
         assert exit_info.value.code == 0

@@ -10,9 +10,17 @@ Each module is usable on its own and from the ``terl`` command (:mod:`terl_wrapp
   compression bars (PNG and SVG);
 * :mod:`~terl_wrappers.analysis.tables`: Markdown tables of scores, performance kept and
   compressibility;
+* :mod:`~terl_wrappers.analysis.comparison`: one method against another, per metric: the
+  difference over seeds with a 90% CI, and whether it tells;
 * :mod:`~terl_wrappers.analysis.video`: gait videos (MP4/GIF) and filmstrips.
 """
 
+from terl_wrappers.analysis.comparison import (
+    RunMetrics,
+    compare,
+    comparison_table,
+    run_metrics,
+)
 from terl_wrappers.analysis.compression import (
     compressed_size,
     measure_compressibility,
@@ -51,6 +59,9 @@ __all__ = [
     "OBSERVATION_NOISE_SIGMAS",
     "PAPER_GRIDS",
     "RunInfo",
+    "RunMetrics",
+    "compare",
+    "comparison_table",
     "compressed_size",
     "compression_table",
     "evaluate_robustness",
@@ -69,6 +80,7 @@ __all__ = [
     "read_results",
     "record_video",
     "render_rollout",
+    "run_metrics",
     "scores_table",
     "summarize_compression",
     "write_tables",

@@ -54,6 +54,39 @@ def mean_ci(
     return mean, t_quantile(confidence, x.size - 1) * sem
 
 
+def difference_ci(
+    a: Sequence[float] | np.ndarray,
+    b: Sequence[float] | np.ndarray,
+    confidence: float = CONFIDENCE,
+) -> tuple[float, float]:
+    """``mean(a) - mean(b)`` and the half-width of its ``confidence`` interval (Welch's t).
+
+    For comparing two methods over their seeds: the samples are independent and their variances
+    need not be equal, so the t quantile uses the Welch-Satterthwaite degrees of freedom. The
+    half-width is NaN if either sample has fewer than two values, and 0 if neither varies.
+
+    Raises:
+        ValueError: If a sample is empty or ``confidence`` not in (0, 1).
+
+    Example:
+        >>> diff, half = difference_ci([3.0, 4.0, 5.0], [1.0, 2.0, 3.0])
+        >>> diff, round(half, 3)  # sem sqrt(1/3 + 1/3), 4 dof: t(0.95, 4) = 2.132
+        (2.0, 1.741)
+    """
+    confidence = _validate_confidence(confidence)
+    x, y = (np.asarray(v, dtype=np.float64).reshape(-1) for v in (a, b))
+    if x.size == 0 or y.size == 0:
+        raise ValueError("difference_ci needs at least one value in each sample")
+    diff = float(x.mean() - y.mean())
+    if x.size < 2 or y.size < 2:
+        return diff, math.nan
+    va, vb = x.var(ddof=1) / x.size, y.var(ddof=1) / y.size
+    if va + vb == 0.0:
+        return diff, 0.0
+    dof = (va + vb) ** 2 / (va**2 / (x.size - 1) + vb**2 / (y.size - 1))
+    return diff, t_quantile(confidence, dof) * math.sqrt(va + vb)
+
+
 def average_ci(
     groups: Sequence[Sequence[float] | np.ndarray], confidence: float = CONFIDENCE
 ) -> tuple[float, float]:
