@@ -13,11 +13,14 @@
 # The study takes longer than one sitting, and OUT may not outlive the machine. So finished runs
 # are archived in the repository (benchmarks/results/study_walker/SWEEP/RUN/: the run's policy,
 # final evaluation trajectories, summary and TensorBoard log, not its checkpoint; SWEEP/logs/:
-# its training log), and a start first copies the archived runs that OUT lacks back into it,
-# where the sweeps skip them as finished. STUDY_ARCHIVE names another archive folder.
+# its training log; this machine's folders in them written as OUT, REPO and ~), and a start
+# first copies the archived runs that OUT lacks back into it, where the sweeps skip them as
+# finished. STUDY_ARCHIVE names another archive folder.
 # Every run of the study is trained by the code of one commit, STUDY_COMMIT, unless COMMIT says
 # otherwise: runs trained by other code would not compare.
 set -euo pipefail
+# The script is functions, then one line that runs main: bash has read the whole file before it
+# runs anything, so editing the file while a study runs (hours) cannot change what it does next.
 STUDY_COMMIT=fa177b5
 repo=$(git -C "$(dirname "$0")" rev-parse --show-toplevel)
 archive=${STUDY_ARCHIVE:-$repo/benchmarks/results/study_walker}
@@ -34,6 +37,9 @@ archive_finished_runs() {
       find "$run" -maxdepth 1 -type f ! -name checkpoint.pt ! -name .lock \
         -exec cp -p {} "$archive/$sweep/$name.partial/" \;
       cp -p "$out/$sweep/logs/$name.log" "$archive/$sweep/logs/"
+      # No path of this machine goes into the repository.
+      python "$repo/benchmarks/scrub_paths.py" --replace "$out=OUT" --replace "$repo=REPO" \
+        --replace "$HOME=~" "$archive/$sweep/$name.partial"/* "$archive/$sweep/logs/$name.log"
       rm -rf "${archive:?}/$sweep/$name"
       mv "$archive/$sweep/$name.partial" "$archive/$sweep/$name"
       echo "archived $sweep/$name ($(du -sh "$archive/$sweep/$name" | cut -f1))"
@@ -58,30 +64,36 @@ restore_archived_runs() {
   done
 }
 
-case "${1:-}" in
-  --archive) archive_finished_runs "${2:-$HOME/terl-study}"; exit 0 ;;
-  --restore) restore_archived_runs "${2:-$HOME/terl-study}"; exit 0 ;;
-esac
+train_and_report() {
+  local out=$1 commit=$2 sha code
+  restore_archived_runs "$out"
+  sha=$(git -C "$repo" rev-parse --short "$commit")
+  code="$out/code-$sha"
+  if [ ! -d "$code" ]; then
+    mkdir -p "$code.partial"
+    git -C "$repo" archive "$sha" | tar -x -C "$code.partial"
+    mv "$code.partial" "$code"
+  fi
+  cd "$code"
+  export PYTHONPATH="$code" MUJOCO_GL="${MUJOCO_GL:-egl}"
+  terl() { nice -n 19 python -c "from terl_wrappers.cli import main; raise SystemExit(main())" "$@"; }
 
-out=${1:-$HOME/terl-study}
-commit=${2:-$STUDY_COMMIT}
-restore_archived_runs "$out"
-sha=$(git -C "$repo" rev-parse --short "$commit")
-code="$out/code-$sha"
-if [ ! -d "$code" ]; then
-  mkdir -p "$code.partial"
-  git -C "$repo" archive "$sha" | tar -x -C "$code.partial"
-  mv "$code.partial" "$code"
-fi
-cd "$code"
-export PYTHONPATH="$code" MUJOCO_GL="${MUJOCO_GL:-egl}"
-terl() { nice -n 19 python -c "from terl_wrappers.cli import main; raise SystemExit(main())" "$@"; }
+  terl sweep run sweeps/study_walker.toml --output-dir "$out/walker" \
+    --scripts-dir "$code/cleanrl_scripts" --jobs 2 --no-progress
+  terl sweep run sweeps/study_walker_sb3.toml --output-dir "$out/walker-sb3" \
+    --scripts-dir "$code/examples" --jobs 2 --no-progress
+  terl sweep report sweeps/study_walker.toml --output-dir "$out/walker" --jobs 2 --no-progress
+  terl sweep report sweeps/study_walker_sb3.toml --output-dir "$out/walker-sb3" --jobs 2 --no-progress
+  # The claims' comparisons are analysis, not training: the repository's code computes them.
+  PYTHONPATH="$repo" python "$repo/benchmarks/study_walker_claims.py" "$out" -o "$out/claims.md"
+}
 
-terl sweep run sweeps/study_walker.toml --output-dir "$out/walker" \
-  --scripts-dir "$code/cleanrl_scripts" --jobs 2 --no-progress
-terl sweep run sweeps/study_walker_sb3.toml --output-dir "$out/walker-sb3" \
-  --scripts-dir "$code/examples" --jobs 2 --no-progress
-terl sweep report sweeps/study_walker.toml --output-dir "$out/walker" --jobs 2 --no-progress
-terl sweep report sweeps/study_walker_sb3.toml --output-dir "$out/walker-sb3" --jobs 2 --no-progress
-# The claims' comparisons are analysis, not training: the repository's code computes them.
-PYTHONPATH="$repo" python "$repo/benchmarks/study_walker_claims.py" "$out" -o "$out/claims.md"
+main() {
+  case "${1:-}" in
+    --archive) archive_finished_runs "${2:-$HOME/terl-study}" ;;
+    --restore) restore_archived_runs "${2:-$HOME/terl-study}" ;;
+    *) train_and_report "${1:-$HOME/terl-study}" "${2:-$STUDY_COMMIT}" ;;
+  esac
+}
+
+main "$@"; exit

@@ -11,9 +11,12 @@ import dataclasses
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+from torch.utils.tensorboard import SummaryWriter
 
 from terl_wrappers.experiments import load_sweep
 from terl_wrappers.experiments.report import finished_runs
@@ -22,15 +25,17 @@ REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "benchmarks" / "study_walker.sh"
 FINISHED = "walker-walk__sac__seed1"
 UNFINISHED = "walker-walk__sac_terl__seed1"
-OUTPUTS = ("summary.json", "model.pt", "eval_trajectories.npz", "events.out.tfevents.1.vm.1.0")
+OUTPUTS = ("summary.json", "model.pt", "eval_trajectories.npz")
 
 pytestmark = pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")
 
 
 def study(mode: str, out: Path, archive: Path) -> str:
+    # The script's python is the one running the tests (it scrubs the archived files).
+    path = f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"
     result = subprocess.run(
         ["bash", str(SCRIPT), mode, str(out)],
-        env={**os.environ, "STUDY_ARCHIVE": str(archive)},
+        env={**os.environ, "STUDY_ARCHIVE": str(archive), "PATH": path},
         capture_output=True,
         text=True,
         check=True,
@@ -43,13 +48,38 @@ def write_runs(out: Path) -> None:
     finished.mkdir(parents=True)
     for name in OUTPUTS:
         (finished / name).write_text(f"{name} of the finished run")
+    # As the scripts log: scalars, and the arguments (folders of this machine among them).
+    writer = SummaryWriter(str(finished))
+    writer.add_text("hyperparameters", f"|output_dir|{out}/walker/runs|")
+    for step in (0, 1000):
+        writer.add_scalar("eval/return", step / 10, step)
+    writer.close()
     (finished / "checkpoint.pt").write_text("replay buffer")
     (finished / ".lock").touch()
     unfinished = out / "walker" / "runs" / UNFINISHED
     unfinished.mkdir()
     (unfinished / "checkpoint.pt").write_text("half-way")
     (out / "walker" / "logs").mkdir()
-    (out / "walker" / "logs" / f"{FINISHED}.log").write_text("training log")
+    (out / "walker" / "logs" / f"{FINISHED}.log").write_text(
+        f"{REPO}/.venv/bin/python {out}/code/sac.py --output-dir {out}/walker/runs\nstep 1000\n"
+    )
+
+
+def run_files(folder: Path) -> list[str]:
+    return sorted(
+        p.name if not p.name.startswith("events.") else "events" for p in folder.iterdir()
+    )
+
+
+def scalars_and_texts(folder: Path) -> tuple[list[tuple[int, float]], list[bytes]]:
+    (events,) = folder.glob("events.out.tfevents.*")
+    accumulator = EventAccumulator(str(events), size_guidance={"scalars": 0, "tensors": 0})
+    accumulator.Reload()
+    scalars = [(e.step, e.value) for e in accumulator.Scalars("eval/return")]
+    texts = [
+        t.tensor_proto.string_val[0] for t in accumulator.Tensors("hyperparameters/text_summary")
+    ]
+    return scalars, texts
 
 
 def test_archive_keeps_finished_runs_without_their_checkpoints(tmp_path):
@@ -60,8 +90,15 @@ def test_archive_keeps_finished_runs_without_their_checkpoints(tmp_path):
 
     assert printed.startswith(f"archived walker/{FINISHED} (")
     kept = archive / "walker" / FINISHED
-    assert sorted(p.name for p in kept.iterdir()) == sorted(OUTPUTS)
-    assert (archive / "walker" / "logs" / f"{FINISHED}.log").read_text() == "training log"
+    assert run_files(kept) == sorted([*OUTPUTS, "events"])
+    # The folders of this machine are gone from the log and the TensorBoard file; nothing else.
+    log = (archive / "walker" / "logs" / f"{FINISHED}.log").read_text()
+    assert log == "REPO/.venv/bin/python OUT/code/sac.py --output-dir OUT/walker/runs\nstep 1000\n"
+    scalars, texts = scalars_and_texts(kept)
+    assert (
+        scalars == scalars_and_texts(out / "walker" / "runs" / FINISHED)[0] == [(0, 0), (1000, 100)]
+    )
+    assert texts == [b"|output_dir|OUT/walker/runs|"]
     assert not (archive / "walker" / UNFINISHED).exists()
     # An archived run is not copied again (the archive is what the repository holds).
     (out / "walker" / "runs" / FINISHED / "summary.json").write_text("changed")
@@ -82,8 +119,8 @@ def test_restore_brings_archived_runs_back_as_finished_for_the_sweep(tmp_path):
 
     assert printed == f"restored walker/{FINISHED} from the archive\n"
     restored = fresh / "walker" / "runs" / FINISHED
-    assert sorted(p.name for p in restored.iterdir()) == sorted(OUTPUTS)
-    assert (fresh / "walker" / "logs" / f"{FINISHED}.log").read_text() == "training log"
+    assert run_files(restored) == sorted([*OUTPUTS, "events"])
+    assert (fresh / "walker" / "logs" / f"{FINISHED}.log").read_text().endswith("step 1000\n")
     spec = dataclasses.replace(
         load_sweep(REPO / "sweeps" / "study_walker.toml"), output_dir=fresh / "walker"
     )
