@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# The walker study (issue 15): train sweeps/study_walker.toml, then sweeps/study_walker_sb3.toml,
-# from a frozen copy of one commit, so that later edits of the working tree (the package is
-# installed editable) never reach running jobs. Rerunning it resumes: finished runs are skipped,
-# interrupted ones continue from their checkpoints. Then it writes both sweeps' reports.
+# The walker study (issue 15): train and report sweeps/study_walker.toml, then
+# sweeps/study_walker_sb3.toml, from a frozen copy of one commit, so that later edits of the
+# working tree (the package is installed editable) never reach running jobs. Rerunning it
+# resumes: finished runs are skipped, interrupted ones continue from their checkpoints. Then it
+# writes the claims' tables (benchmarks/study_walker_claims.py) into OUT/claims.md.
 #
 #   bash benchmarks/study_walker.sh [OUT] [COMMIT]   # restore, train, report (OUT: ~/terl-study)
 #   bash benchmarks/study_walker.sh --archive [OUT]  # keep OUT's finished runs in the repository
@@ -64,6 +65,11 @@ restore_archived_runs() {
   done
 }
 
+# The claims' comparisons are analysis, not training: the repository's code computes them.
+claims() {
+  PYTHONPATH="$repo" python "$repo/benchmarks/study_walker_claims.py" "$1" -o "$1/claims.md"
+}
+
 train_and_report() {
   local out=$1 commit=$2 sha code
   restore_archived_runs "$out"
@@ -78,14 +84,15 @@ train_and_report() {
   export PYTHONPATH="$code" MUJOCO_GL="${MUJOCO_GL:-egl}"
   terl() { nice -n 19 python -c "from terl_wrappers.cli import main; raise SystemExit(main())" "$@"; }
 
+  # Each sweep's report as soon as it is trained: the scripts' arms answer claims (a)-(d).
   terl sweep run sweeps/study_walker.toml --output-dir "$out/walker" \
     --scripts-dir "$code/cleanrl_scripts" --jobs 2 --no-progress
+  terl sweep report sweeps/study_walker.toml --output-dir "$out/walker" --jobs 2 --no-progress
+  claims "$out"
   terl sweep run sweeps/study_walker_sb3.toml --output-dir "$out/walker-sb3" \
     --scripts-dir "$code/examples" --jobs 2 --no-progress
-  terl sweep report sweeps/study_walker.toml --output-dir "$out/walker" --jobs 2 --no-progress
   terl sweep report sweeps/study_walker_sb3.toml --output-dir "$out/walker-sb3" --jobs 2 --no-progress
-  # The claims' comparisons are analysis, not training: the repository's code computes them.
-  PYTHONPATH="$repo" python "$repo/benchmarks/study_walker_claims.py" "$out" -o "$out/claims.md"
+  claims "$out"
 }
 
 main() {
