@@ -35,7 +35,9 @@ archive_finished_runs() {
       [ -f "$run/summary.json" ] && [ ! -f "$archive/$sweep/$name/summary.json" ] || continue
       # Copied beside, then renamed: an interrupted copy is never taken for a finished run.
       mkdir -p "$archive/$sweep/$name.partial" "$archive/$sweep/logs"
-      find "$run" -maxdepth 1 -type f ! -name checkpoint.pt ! -name .lock \
+      # Not the checkpoints (replay buffers; SB3's in a folder) nor SB3's own model, sac.zip:
+      # the analysis reads model.pt.
+      find "$run" -maxdepth 1 -type f ! -name checkpoint.pt ! -name .lock ! -name sac.zip \
         -exec cp -p {} "$archive/$sweep/$name.partial/" \;
       cp -p "$out/$sweep/logs/$name.log" "$archive/$sweep/logs/"
       # No path of this machine goes into the repository.
