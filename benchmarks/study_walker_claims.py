@@ -35,17 +35,17 @@ AGAINST_SAC = (("sac_terl", "sac"), ("sac_terl_strong", "sac"), ("sb3_sac_terl",
 KEPT = ("kept_mass", "kept_action_noise", "kept_obs_noise")
 CLAIMS: tuple[tuple[str, tuple[tuple[str, str], ...], tuple[str, ...]], ...] = (
     ("(a) TERL's return is at least SAC's", AGAINST_SAC, ("return",)),
-    ("(b) TERL's trajectories compress better", AGAINST_SAC, ("bzip2_bytes", "shared_bits")),
+    ("(b) TERL's trajectories compress better", AGAINST_SAC, ("compressed_bytes", "shared_bits")),
     ("(c) TERL loses less under each perturbation", AGAINST_SAC, KEPT),
     (
         "(d) the entropy term: TERL against its ablation (alpha 0)",
         (("sac_terl", "sac_terl_alpha0"), ("sac_terl_strong", "sac_terl_alpha0")),
-        ("return", "bzip2_bytes", "shared_bits", *KEPT),
+        ("return", "compressed_bytes", "shared_bits", *KEPT),
     ),
     (
         "(d) the encoder: the ablation (alpha 0) against SAC",
         (("sac_terl_alpha0", "sac"),),
-        ("return", "bzip2_bytes", "shared_bits", *KEPT),
+        ("return", "compressed_bytes", "shared_bits", *KEPT),
     ),
 )
 

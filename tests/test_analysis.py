@@ -175,7 +175,7 @@ def test_run_metrics_scores_each_run_against_its_own_baseline():
         "return": 200.0,
         "kept_mass": 37.5,
         "kept_obs_noise": 75.0,
-        "bzip2_bytes": 2000.0,
+        "compressed_bytes": 2000.0,
     }
     # b1's baseline is 0: no percentage of it.
     assert metrics["b1"].values == {"return": 0.0, "shared_bits": -3.5}
@@ -196,7 +196,7 @@ def _runs(metric, a_values, b_values):
         ("return", [10.0, 11.0, 12.0], "better"),
         ("return", [0.0, 1.0, 2.0], "worse"),
         ("return", [0.0, 6.0, 12.0], "cannot be told"),
-        ("bzip2_bytes", [0.0, 1.0, 2.0], "better"),  # fewer bytes is better
+        ("compressed_bytes", [0.0, 1.0, 2.0], "better"),  # fewer bytes is better
         ("shared_bits", [10.0, 11.0, 12.0], "worse"),
         ("return", [10.0], "cannot be told (fewer than 2 seeds)"),
     ],
@@ -216,7 +216,7 @@ def test_compare_refuses_what_it_cannot_compare():
     with pytest.raises(ValueError, match="no run of 'c'"):
         comparison.compare(runs, "c", "b", "return")
     with pytest.raises(ValueError, match="no run of 'a' on 'walker-walk' has the metric"):
-        comparison.compare(runs, "a", "b", "bzip2_bytes")
+        comparison.compare(runs, "a", "b", "compressed_bytes")
     other_task = [*runs, comparison.RunMetrics("x", "cheetah-run", "a", 1, {"return": 1.0})]
     with pytest.raises(ValueError, match="2 tasks"):
         comparison.compare(other_task, "a", "b", "return")

@@ -355,8 +355,8 @@ def test_compare_prints_each_metric_and_writes_the_table(tmp_path, capsys):
     assert lines[2].startswith("| Cheetah Run | return (unperturbed) | `sac_terl` | `sac` |")
     assert "| 11 [" in lines[2] and lines[2].endswith("| better |")  # 52 - 41
     assert "| 0 [" in lines[3] and lines[3].endswith("| cannot be told |")  # both keep 50%
-    assert main([*args, "--metrics", "bzip2_bytes"]) == 2
-    assert "has the metric 'bzip2_bytes'" in capsys.readouterr().err
+    assert main([*args, "--metrics", "compressed_bytes"]) == 2
+    assert "has the metric 'compressed_bytes'" in capsys.readouterr().err
     assert main([*args[:-1], "ppo"]) == 2
     assert "no metric of both 'sac_terl' and 'ppo'" in capsys.readouterr().err
 

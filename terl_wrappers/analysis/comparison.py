@@ -6,7 +6,7 @@ noise than SAC" is about a difference. Here every run (seed) is one sample of a 
 * ``return``: mean unperturbed return of the run's robustness episodes;
 * ``kept_mass``, ``kept_action_noise``, ``kept_obs_noise``: the run's mean perturbed return at
   each level as a percentage of its own unperturbed mean, averaged over the levels;
-* ``bzip2_bytes``: mean compressed size of the run's rolled-out trajectories;
+* ``compressed_bytes``: mean compressed size of the run's rolled-out trajectories;
 * ``shared_bits``: bits per step of its held-out actions under the task's shared predictor.
 
 :func:`compare` gives ``mean(method) - mean(baseline)`` over seeds with Welch's interval
@@ -46,7 +46,7 @@ METRICS: dict[str, Metric] = {
     "kept_mass": Metric("performance kept under mass change (%)", True),
     "kept_action_noise": Metric("performance kept under action noise (%)", True),
     "kept_obs_noise": Metric("performance kept under observation noise (%)", True),
-    "bzip2_bytes": Metric("bzip2 bytes per trajectory", False),
+    "compressed_bytes": Metric("compressed bytes per trajectory", False),
     "shared_bits": Metric("bits per step, shared predictor", False),
 }
 """Metric name -> what it is; the names of :func:`run_metrics`'s values."""
@@ -100,7 +100,7 @@ def run_metrics(
     for c in compression:
         sizes[c.run].append(c.compressed_bytes)
     for run, episode_sizes in sizes.items():
-        values[run]["bzip2_bytes"] = float(np.mean(episode_sizes))
+        values[run]["compressed_bytes"] = float(np.mean(episode_sizes))
     for bits in predictability:
         if math.isfinite(bits.shared_bits):
             values[bits.run]["shared_bits"] = bits.shared_bits
