@@ -122,11 +122,16 @@ class Comparison:
     confidence: float
 
     @property
+    def interval(self) -> tuple[float, float]:
+        """The difference's confidence interval (NaN bounds with fewer than 2 seeds a side)."""
+        return self.difference - self.half_width, self.difference + self.half_width
+
+    @property
     def verdict(self) -> str:
         """``better``/``worse`` (the whole interval on one side of 0), else ``cannot be told``."""
         if not math.isfinite(self.half_width):
             return "cannot be told (fewer than 2 seeds)"
-        low, high = self.difference - self.half_width, self.difference + self.half_width
+        low, high = self.interval
         if low > 0 or high < 0:
             higher = low > 0
             return "better" if higher == METRICS[self.metric].higher_is_better else "worse"
@@ -208,7 +213,7 @@ def comparison_table(comparisons: Sequence[Comparison]) -> str:
     ]
     for c in comparisons:
         own, other = (mean_ci(v, c.confidence) for v in (c.method_values, c.baseline_values))
-        low, high = c.difference - c.half_width, c.difference + c.half_width
+        low, high = c.interval
         interval = (
             f"{_number(c.difference)} [{_number(low)}, {_number(high)}]"
             if math.isfinite(c.half_width)
