@@ -73,7 +73,7 @@ claims() {
 }
 
 train_and_report() {
-  local out=$1 commit=$2 sha code
+  local out=$1 commit=$2 sha code walker_report
   restore_archived_runs "$out"
   sha=$(git -C "$repo" rev-parse --short "$commit")
   code="$out/code-$sha"
@@ -87,12 +87,15 @@ train_and_report() {
   terl() { nice -n 19 python -c "from terl_wrappers.cli import main; raise SystemExit(main())" "$@"; }
 
   # Each sweep's report as soon as it is trained: the scripts' arms answer claims (a)-(d).
+  # The walker report evaluates while the SB3 sweep trains, so that no core waits for the other.
   terl sweep run sweeps/study_walker.toml --output-dir "$out/walker" \
     --scripts-dir "$code/cleanrl_scripts" --jobs 2 --no-progress
-  terl sweep report sweeps/study_walker.toml --output-dir "$out/walker" --jobs 2 --no-progress
-  claims "$out"
+  { terl sweep report sweeps/study_walker.toml --output-dir "$out/walker" --jobs 2 --no-progress \
+    && claims "$out"; } &
+  walker_report=$!
   terl sweep run sweeps/study_walker_sb3.toml --output-dir "$out/walker-sb3" \
     --scripts-dir "$code/examples" --jobs 2 --no-progress
+  wait "$walker_report"
   terl sweep report sweeps/study_walker_sb3.toml --output-dir "$out/walker-sb3" --jobs 2 --no-progress
   claims "$out"
 }
