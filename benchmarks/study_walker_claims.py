@@ -90,7 +90,13 @@ def arms_table(runs: Sequence[RunMetrics]) -> str:
 
 def claims_markdown(runs: Sequence[RunMetrics]) -> str:
     """The arms' table and one comparison table per claim (pairs with no runs are left out)."""
-    parts = ["## Each arm\n", arms_table(runs)]
+    parts = [
+        "# The walker study: every comparison\n",
+        "Mean ± 90% CI over seeds; each difference with Welch's 90% interval. Verdict: better or"
+        " worse when the whole interval lies on one side of zero, else cannot be told.\n",
+        "## Each arm\n",
+        arms_table(runs),
+    ]
     methods = {r.method for r in runs}
     for title, pairs, metrics in CLAIMS:
         comparisons = [
