@@ -1,0 +1,101 @@
+"""The confirmatory walker study's archive (studies/walker_confirm/run.sh archive / restore).
+
+The study counts the first study's seeds 1-3 of its three arms as its own: `restore` copies
+them, and the study's own archived runs, into the output folder, where the sweep skips them as
+finished. These tests run the real script on run folders laid out as the sweep writes them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from terl_wrappers.experiments import load_sweep
+from terl_wrappers.experiments.report import finished_runs
+
+REPO = Path(__file__).resolve().parents[1]
+SCRIPT = REPO / "studies" / "walker_confirm" / "run.sh"
+OUTPUTS = ("summary.json", "model.pt", "eval_trajectories.npz")
+
+pytestmark = pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")
+
+
+def study(mode: str, out: Path, archive: Path, first: Path) -> str:
+    path = f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"
+    env = {**os.environ, "CONFIRM_ARCHIVE": str(archive), "FIRST_STUDY_ARCHIVE": str(first)}
+    result = subprocess.run(
+        ["bash", str(SCRIPT), mode, str(out)],
+        env={**env, "PATH": path},
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0, result.stderr
+    return result.stdout
+
+
+def finished_run(runs: Path, logs: Path, name: str, text: str, log: str = "") -> None:
+    (runs / name).mkdir(parents=True)
+    for output in OUTPUTS:
+        (runs / name / output).write_text(f"{output} of {text}")
+    logs.mkdir(parents=True, exist_ok=True)
+    (logs / f"{name}.log").write_text(f"log of {log or text}\n")
+
+
+def test_restore_brings_the_first_studys_seeds_and_archive_then_archive_keeps_new_runs(tmp_path):
+    out, archive, first = tmp_path / "out", tmp_path / "archive", tmp_path / "first"
+    # The first study: its three main arms at seeds 1-3, and the strong arm, which is not ours.
+    for method in ("sac", "sac_terl", "sac_terl_alpha0", "sac_terl_strong"):
+        for seed in (1, 2, 3):
+            name = f"walker-walk__{method}__seed{seed}"
+            finished_run(first, first / "logs", name, "the first study")
+    finished_run(archive, archive / "logs", "walker-walk__sac__seed4", "this study")
+
+    printed = study("restore", out, archive, first)
+
+    runs = out / "walker-confirm" / "runs"
+    restored = sorted(p.name for p in runs.iterdir())
+    assert len(restored) == 10 and "walker-walk__sac__seed4" in restored
+    assert not any("strong" in name for name in restored)
+    assert printed.count("restored ") == 10
+    spec = dataclasses.replace(
+        load_sweep(REPO / "sweeps" / "study_walker_confirm.toml"),
+        output_dir=out / "walker-confirm",
+    )
+    assert sorted(run.name for run in finished_runs(spec)) == restored
+    assert len(spec.runs()) == 30
+    assert (runs / "walker-walk__sac__seed4" / "model.pt").read_text() == "model.pt of this study"
+
+    # A run trained here is archived once, with this machine's folders scrubbed from its log;
+    # restored runs are not archived again, and an unfinished run is not archived at all.
+    name = "walker-walk__sac_terl__seed4"
+    finished_run(runs, out / "walker-confirm" / "logs", name, "a new run", f"a run in {out}")
+    (runs / name / "checkpoint.pt").write_text("replay buffer")
+    (runs / "walker-walk__sac_terl_alpha0__seed4").mkdir()
+    printed = study("archive", out, archive, first)
+    assert printed == f"archived {name} ({folder_size(archive / name)})\n"
+    assert sorted(p.name for p in (archive / name).iterdir()) == sorted(OUTPUTS)
+    assert (archive / "logs" / f"{name}.log").read_text() == "log of a run in OUT\n"
+    assert not (archive / "walker-walk__sac_terl_alpha0__seed4").exists()
+    assert study("archive", out, archive, first) == ""
+
+
+def folder_size(folder: Path) -> str:
+    return subprocess.run(
+        ["du", "-sh", str(folder)], capture_output=True, text=True, check=True
+    ).stdout.split()[0]
+
+
+def test_the_sweep_trains_the_first_studys_settings(tmp_path):
+    first = load_sweep(REPO / "sweeps" / "study_walker.toml")
+    confirm = load_sweep(REPO / "sweeps" / "study_walker_confirm.toml")
+    old = {(r.method, r.seed): (r.args, r.script) for r in first.runs()}
+    for run in confirm.runs():
+        if run.seed <= 3:
+            assert old[(run.method, run.seed)] == (run.args, run.script)
+    assert {run.method for run in confirm.runs()} == {"sac", "sac_terl", "sac_terl_alpha0"}
