@@ -99,3 +99,60 @@ def test_the_sweep_trains_the_first_studys_settings(tmp_path):
         if run.seed <= 3:
             assert old[(run.method, run.seed)] == (run.args, run.script)
     assert {run.method for run in confirm.runs()} == {"sac", "sac_terl", "sac_terl_alpha0"}
+
+
+def load_levels():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "walker_confirm_levels", REPO / "studies" / "walker_confirm" / "levels.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclass looks its module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_levels_interpolate_where_the_kept_fraction_first_falls_to_each_target():
+    levels = load_levels()
+    # From nominal (1.0) out: 0.95 at 0.3, 0.6 at 0.5, back up to 0.8 at 0.75, 0.4 at 1.
+    curve = [(0.0, 1.0), (0.3, 0.95), (0.5, 0.6), (0.75, 0.8), (1.0, 0.4)]
+    assert levels.choose(curve, 0.1) == (pytest.approx(0.33), True)  # 0.3 + 0.05/0.35 * 0.2
+    assert levels.choose(curve, 0.3) == (pytest.approx(0.44), True)  # the first crossing counts
+    assert levels.choose(curve, 0.5) == (pytest.approx(0.94), True)  # 0.75 + 0.3/0.4 * 0.25
+    assert levels.choose(curve, 0.7) == (1.0, False)  # never reached: the grid's last level
+    # Lighter mass goes down from 1: interpolation works the same way in either direction.
+    assert levels.choose([(1.0, 1.0), (0.9, 0.8)], 0.1) == (pytest.approx(0.95), True)
+    assert levels.significant(0.012345) == 0.012 and levels.significant(2.449) == 2.4
+
+
+def test_levels_read_a_search_csv_and_refuse_an_incomplete_one(tmp_path):
+    levels = load_levels()
+    rows = ["run,task,method,seed,perturbation,level,episode,return,length"]
+    grids = [("none", 0.0)] + [
+        (levels.PERTURBATION[side], level)
+        for side, grid in levels.SEARCH_GRIDS.items()
+        for level in grid
+    ]
+    for seed, scale in ((1, 1.0), (2, 0.5)):
+        for perturbation, level in grids:
+            # Return falls linearly with the distance from nominal, the same share for both seeds.
+            distance = abs(level - levels.NOMINAL.get(perturbation, 0.0))
+            value = 1000 * scale * max(0.0, 1 - distance / 4)
+            for episode in range(levels.SEARCH_EPISODES):
+                run = f"walker-walk__sac__seed{seed}"
+                rows.append(
+                    f"{run},walker-walk,sac,{seed},{perturbation},{level},{episode},{value},1"
+                )
+    search = tmp_path / "search.csv"
+    search.write_text("\n".join(rows) + "\n")
+
+    chosen = {(c.side, c.loss): c for c in levels.choose_all(levels.kept_fractions(search))}
+    assert chosen[("action_noise", 0.3)].level == pytest.approx(1.2)  # 1 - 1.2/4 = 0.7
+    assert chosen[("mass_heavier", 0.5)].level == pytest.approx(3.0)
+    # Lighter mass cannot fall more than 20% here (0.2 is 0.8 away from nominal): not reached.
+    assert chosen[("mass_lighter", 0.5)] == levels.ChosenLevel("mass_lighter", 0.5, 0.2, False)
+
+    search.write_text("\n".join(rows[:-1]) + "\n")
+    with pytest.raises(ValueError, match="not 10 episodes at: walker-walk__sac__seed2 obs_noise"):
+        levels.kept_fractions(search)

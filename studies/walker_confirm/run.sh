@@ -5,6 +5,7 @@
 #   bash studies/walker_confirm/run.sh train [OUT]     # restore, then train what is missing
 #   bash studies/walker_confirm/run.sh archive [OUT]   # keep OUT's finished runs in the repository
 #   bash studies/walker_confirm/run.sh restore [OUT]   # copy the archived runs OUT lacks into it
+#   bash studies/walker_confirm/run.sh levels [OUT]    # choose the study's levels from SAC alone
 #
 # OUT defaults to ~/terl-study. The runs go to OUT/walker-confirm, two at a time, one torch
 # thread each, at nice 19, trained by a frozen copy (git archive) of the first study's commit
@@ -93,13 +94,29 @@ train() {
     --scripts-dir "$code/cleanrl_scripts" --jobs 2 --no-progress
 }
 
+# The pre-registered search: the first study's SAC seeds 1-3 at the search grids, 10 episodes
+# each, evaluated by the repository's code; then the rule of levels.py. Resumable.
+levels() {
+  local out=$1 runs=$1/walker-confirm/runs folder=$1/levels
+  restore_archived_runs "$out" >/dev/null
+  mkdir -p "$folder"
+  git -C "$repo" rev-parse HEAD >"$folder/commit.txt"
+  MUJOCO_GL="${MUJOCO_GL:-egl}" nice -n 19 terl evaluate "$runs"/walker-walk__sac__seed{1,2,3} \
+    --mass-scales 0.9 0.8 0.7 0.6 0.5 0.4 0.3 0.2 1.25 1.5 1.75 2 2.5 3 4 \
+    --action-sigmas 0.3 0.5 0.75 1 1.5 2 3 --obs-sigmas 0.1 0.2 0.3 0.4 0.6 0.8 1 1.5 \
+    --episodes 10 --seed 0 --no-progress -o "$folder/search.csv"
+  python "$repo/studies/walker_confirm/levels.py" "$folder/search.csv" -o "$folder/levels.md" \
+    --json "$folder/levels.json"
+}
+
 main() {
   local out=${2:-$HOME/terl-study}
   case "${1:-}" in
     train) train "$out" ;;
     archive) archive_finished_runs "$out" ;;
     restore) restore_archived_runs "$out" ;;
-    *) echo "usage: bash $0 {train|archive|restore} [OUT]" >&2; exit 2 ;;
+    levels) levels "$out" ;;
+    *) echo "usage: bash $0 {train|archive|restore|levels} [OUT]" >&2; exit 2 ;;
   esac
 }
 
