@@ -8,6 +8,7 @@ finished. These tests run the real script on run folders laid out as the sweep w
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import shutil
 import subprocess
@@ -156,3 +157,90 @@ def test_levels_read_a_search_csv_and_refuse_an_incomplete_one(tmp_path):
     search.write_text("\n".join(rows[:-1]) + "\n")
     with pytest.raises(ValueError, match="not 10 episodes at: walker-walk__sac__seed2 obs_noise"):
         levels.kept_fractions(search)
+
+
+def load_module(name: str):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        f"walker_confirm_{name}", REPO / "studies" / "walker_confirm" / f"{name}.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+MASS = (0.3, 0.5, 0.7, 1.5, 2.0, 2.5)
+
+
+def write_study_csvs(tmp_path: Path, kept: dict, sizes: dict) -> tuple[Path, Path, Path]:
+    """10 seeds per arm; each seed keeps kept[method] + its own offset (%) at every mass level."""
+    rows = ["run,task,method,seed,perturbation,level,episode,return,length"]
+    comp = ["run,task,method,seed,episode,length,raw_bytes,compressed_bytes,algorithm,decimals"]
+    for method in ("sac", "sac_terl", "sac_terl_alpha0"):
+        for seed in range(1, 11):
+            run = f"walker-walk__{method}__seed{seed}"
+            # The seeds spread by +-1.8 points, the ablation's by +-18.
+            offset = (seed - 5.5) * (4.0 if method == "sac_terl_alpha0" else 0.4)
+            blocks = [("none", 0.0, 900.0)] + [
+                ("mass", level, 9 * (kept[method] + offset)) for level in MASS
+            ]
+            for perturbation, level, value in blocks:
+                rows += [
+                    f"{run},walker-walk,{method},{seed},{perturbation},{level},{e},{value},1000"
+                    for e in range(30)
+                ]
+            size = sizes[method] + 37 * (seed - 5.5)
+            comp += [
+                f"{run},walker-walk,{method},{seed},{e},1000,99000,{int(size)},bzip2,1"
+                for e in range(30)
+            ]
+    paths = tmp_path / "robustness.csv", tmp_path / "compression.csv", tmp_path / "levels.json"
+    paths[0].write_text("\n".join(rows) + "\n")
+    paths[1].write_text("\n".join(comp) + "\n")
+    sides = ["mass_lighter"] * 3 + ["mass_heavier"] * 3
+    chosen = [
+        {"side": s, "loss": 0.1, "level": lv, "reached": True}
+        for s, lv in zip(sides, MASS, strict=True)
+    ]
+    chosen.append({"side": "action_noise", "loss": 0.1, "level": 0.9, "reached": True})
+    paths[2].write_text(json.dumps(chosen))
+    return paths
+
+
+def test_primary_analysis_gives_each_of_the_three_verdicts(tmp_path):
+    analyze = load_module("analyze")
+    # H1: 85 vs 70 points, far apart: holds. H2: 18000 vs 18010 bytes, tight: an effect of
+    # 1000 bytes is excluded, does not hold. H3: 85 vs 83.5 points, the ablation's seeds spread
+    # widely: neither shown nor excluded at D = 3, cannot be told.
+    robustness, compression, levels = write_study_csvs(
+        tmp_path,
+        kept={"sac": 70.0, "sac_terl": 85.0, "sac_terl_alpha0": 83.5},
+        sizes={"sac": 18000.0, "sac_terl": 18010.0, "sac_terl_alpha0": 18000.0},
+    )
+    metrics = analyze.per_run_metrics(robustness, compression, analyze.study_mass_levels(levels))
+    assert metrics["sac_terl"][4]["kept_mass"] == pytest.approx(85.0 - 1.5 * 0.4)
+    verdicts = {v.hypothesis.name: v for v in analyze.judge(metrics)}
+    assert verdicts["H1"].verdict == "holds"
+    assert verdicts["H1"].difference == pytest.approx(15.0)
+    assert verdicts["H2"].verdict == "does not hold"
+    assert verdicts["H2"].difference == pytest.approx(-10.0, abs=1)  # sac - sac_terl
+    assert verdicts["H3"].verdict == "cannot be told"
+    # Holm: the smallest raw p is multiplied by 3.
+    ranked = sorted(verdicts.values(), key=lambda v: v.p_holds)
+    assert ranked[0].p_holds_adjusted == pytest.approx(min(1.0, 3 * ranked[0].p_holds))
+
+    text = analyze.markdown(metrics)
+    assert "| **H1** |" in text and "**holds**" in text and "0 of 20" in text
+    assert "New seeds only (4-10)" in text and "| H1 | 7, 7 |" in text
+
+    # A run missing a study level is refused, naming it.
+    lines = robustness.read_text().splitlines()
+    robustness.write_text("\n".join(line for line in lines if "seed3,mass,2.5" not in line))
+    lines = [
+        ln for ln in lines if not ln.startswith("walker-walk__sac__seed3,") or ",2.5," not in ln
+    ]
+    robustness.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ValueError, match=r"sac seed 3: not 30 episodes at mass 2\.5: 0 episodes"):
+        analyze.per_run_metrics(robustness, compression, analyze.study_mass_levels(levels))
