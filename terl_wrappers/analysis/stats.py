@@ -121,3 +121,53 @@ def average_ci(
     dof_terms = np.array([v**2 / (a.size - 1) for v, a in zip(variances, arrays, strict=True)])
     dof = variances.sum() ** 2 / dof_terms.sum()
     return mean, t_quantile(confidence, dof) * sem
+
+
+def welch_p_greater(
+    a: Sequence[float] | np.ndarray, b: Sequence[float] | np.ndarray, margin: float = 0.0
+) -> float:
+    """One-sided p-value of Welch's test of ``mean(a) - mean(b) <= margin``.
+
+    Small when the data say that ``a``'s mean exceeds ``b``'s by more than ``margin``. NaN if
+    either sample has fewer than two values; 0 or 1 if neither varies.
+
+    Raises:
+        ValueError: If a sample is empty or ``margin`` is not finite.
+
+    Example:
+        >>> round(welch_p_greater([3.0, 4.0, 5.0], [1.0, 2.0, 3.0]), 4)  # t = 2.449, 4 dof
+        0.0353
+    """
+    from scipy.special import stdtr
+
+    if not math.isfinite(margin):
+        raise ValueError(f"margin must be finite, got {margin}")
+    x, y = (np.asarray(v, dtype=np.float64).reshape(-1) for v in (a, b))
+    if x.size == 0 or y.size == 0:
+        raise ValueError("welch_p_greater needs at least one value in each sample")
+    if x.size < 2 or y.size < 2:
+        return math.nan
+    excess = float(x.mean() - y.mean()) - margin
+    va, vb = x.var(ddof=1) / x.size, y.var(ddof=1) / y.size
+    if va + vb == 0.0:
+        return 0.0 if excess > 0 else 1.0
+    dof = (va + vb) ** 2 / (va**2 / (x.size - 1) + vb**2 / (y.size - 1))
+    return float(1.0 - stdtr(dof, excess / math.sqrt(va + vb)))
+
+
+def holm(p_values: Sequence[float]) -> list[float]:
+    """Holm's step-down adjusted p-values (family-wise error), in the order given.
+
+    NaN p-values stay NaN and are not counted in the family.
+
+    Example:
+        >>> holm([0.01, 0.04, 0.03])  # 0.01 * 3, then max(0.03 * 2, 0.03), then 0.04 * 1
+        [0.03, 0.06, 0.06]
+    """
+    order = sorted((p, i) for i, p in enumerate(p_values) if not math.isnan(p))
+    adjusted = [math.nan] * len(p_values)
+    running = 0.0
+    for rank, (p, i) in enumerate(order):
+        running = max(running, min(1.0, (len(order) - rank) * p))
+        adjusted[i] = running
+    return adjusted
