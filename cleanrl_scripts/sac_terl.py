@@ -37,6 +37,7 @@ from torch import nn
 
 from terl_wrappers import EntropyModelConfig, TrajectoryEntropyModel, paper_alpha
 from terl_wrappers.entropy_model import LOG_2, trajectory_log_q
+from terl_wrappers.online_trainer import TARGET_BITS_LIMIT
 from terl_wrappers.rl import (
     EVAL_SEED,
     EvalResult,
@@ -84,7 +85,8 @@ class Args(SACArgs):
     autotune_alpha: bool = False
     """learn alpha as a dual variable that holds --target-bits per step"""
     target_bits: float = 0.0
-    """with --autotune-alpha: the bits per step (-log2 q) to hold"""
+    """with --autotune-alpha: the bits per step (-log2 q) to hold; finite, at most 1e6 either
+    way (the wrapper's TARGET_BITS_LIMIT)"""
     alpha_lr: float = 3e-4
     """with --autotune-alpha: learning rate of log alpha"""
 
@@ -92,6 +94,12 @@ class Args(SACArgs):
         super().validate()
         if self.terl_hidden_dim < 1:
             raise ValueError("--terl-hidden-dim must be positive")
+        # As the wrapper's target_bits: NaN or a huge gap would make alpha NaN or freeze it.
+        if not (math.isfinite(self.target_bits) and abs(self.target_bits) <= TARGET_BITS_LIMIT):
+            raise ValueError(
+                f"--target-bits must be a finite number of bits per step within "
+                f"+-{TARGET_BITS_LIMIT:g}, got {self.target_bits}"
+            )
 
 
 def main(args: Args) -> dict[str, float]:

@@ -48,6 +48,7 @@ from terl_wrappers.rl import (
     save_policy,
     write_summary,
 )
+from terl_wrappers.rl.args import check_run_name
 from terl_wrappers.spaces import ActionNormalizer
 
 CHECKPOINT_DIR = "sb3_checkpoint"
@@ -84,7 +85,7 @@ class Args:
     output_dir: str = "runs"
     """folder of the run folders"""
     run_name: str | None = None
-    """the run's folder name; default <task>__sb3_sac[_terl]__seed<seed>"""
+    """the run's folder in output_dir (no '/'); default <task>__sb3_sac[_terl]__seed<seed>"""
     torch_threads: int = 1
     """torch CPU threads (0: torch's default)"""
     progress: bool = True
@@ -102,6 +103,7 @@ class Args:
                 raise ValueError(f"--{name.replace('_', '-')} must be positive")
         if self.seed < 0:
             raise ValueError("--seed must be >= 0")
+        check_run_name(self.run_name)
 
 
 def episode_limit(args: Args) -> dict[str, int]:

@@ -243,6 +243,49 @@ def _compress(args: argparse.Namespace) -> int:
     return skipped.exit_status()
 
 
+def _add_smoothness(sub: argparse._SubParsersAction, arguments: bool) -> None:
+    p = sub.add_parser(
+        "smoothness",
+        help="smoothness and regularity of each run's actions (CAPS, jerk, periodicity, ...)",
+        formatter_class=_formatter,
+        description=(
+            "Measure each episode of each run's final evaluation (eval_trajectories.npz), its\n"
+            "actions brought to [-1, 1]: CAPS smoothness, mean |a_t - a_t-1|, mean jerk, the\n"
+            "share of power above half the Nyquist frequency, bzip2 / lz4 / zlib bytes per step\n"
+            "of the rounded actions, and the height and lag of the first autocorrelation peak\n"
+            "(docs/analysis.md has the equations). One row per episode:\n\n"
+            "  run,task,method,seed,episode,length,dt,caps_smoothness,...,periodicity_lag\n\n"
+            "Prints each method's means over runs with 90% intervals. A run that cannot be\n"
+            "read is reported and left out (exit status 1 at the end)."
+        ),
+        epilog="example:\n  terl smoothness runs/ -o results/smoothness.csv",
+    )
+    if not arguments:
+        return
+    p.add_argument("runs", nargs="+", help=_RUNS_HELP + " (each needs eval_trajectories.npz)")
+    p.add_argument(
+        "-o", "--output", default="smoothness.csv", help="the CSV (default: %(default)s)"
+    )
+    p.add_argument("--decimals", type=int, default=1, help="rounding before compression (1)")
+    p.set_defaults(handler=_smoothness)
+
+
+def _smoothness(args: argparse.Namespace) -> int:
+    from terl_wrappers.analysis.smoothness import (
+        measure_smoothness,
+        read_smoothness,
+        summarize_smoothness,
+    )
+
+    skipped = _SkippedRuns("smoothness")
+    path = measure_smoothness(args.runs, args.output, decimals=args.decimals, on_bad_run=skipped)
+    rows = read_smoothness(path)
+    print(f"{path}: {_count(rows)}\n")
+    if rows:
+        print(summarize_smoothness(rows))
+    return skipped.exit_status()
+
+
 def _add_predictability(sub: argparse._SubParsersAction, arguments: bool) -> None:
     p = sub.add_parser(
         "predictability",
@@ -254,7 +297,9 @@ def _add_predictability(sub: argparse._SubParsersAction, arguments: bool) -> Non
             "second half: bits per step, -log2 q averaged over steps (lower = more predictable).\n"
             "TERL runs are scored under their own predictor too. The shared predictor compares\n"
             "methods; a run's own predictor does not (each learned on its own policy). One row\n"
-            "per run:\n\n  run,task,method,seed,own_bits,shared_bits,steps"
+            "per run:\n\n  run,task,method,seed,own_bits,shared_bits,steps\n\n"
+            "A run that cannot be scored (a file it cannot read, sizes not its task's, NaN or\n"
+            "infinite numbers) is reported and left out (exit status 1 at the end)."
         ),
         epilog=(
             "example:\n  terl predictability runs/ -o results/predictability.csv\n"
@@ -282,11 +327,14 @@ def _predictability(args: argparse.Namespace) -> int:
         write_predictability,
     )
 
-    results = measure_predictability(args.runs, epochs=args.epochs, seed=args.seed)
+    skipped = _SkippedRuns("predictability")
+    results = measure_predictability(
+        args.runs, epochs=args.epochs, seed=args.seed, on_bad_run=skipped
+    )
     path = write_predictability(results, args.output)
     print(f"{path}: {len(results)} run(s)\n")
     print(predictability_table(results))
-    return 0
+    return skipped.exit_status()
 
 
 def _add_plot(sub: argparse._SubParsersAction, arguments: bool) -> None:
@@ -470,7 +518,11 @@ def _add_compare(sub: argparse._SubParsersAction, arguments: bool) -> None:
             "(--robustness), bzip2 bytes per trajectory (--compression), bits per step under\n"
             "the shared predictor (--predictability). Prints mean(METHOD) - mean(BASELINE)\n"
             "per metric with Welch's 90% interval: better or worse when the whole interval\n"
-            "lies on one side of zero, else cannot be told."
+            "lies on one side of zero, else cannot be told.\n\n"
+            "Runs evaluated on different levels or episode counts (an interrupted or a second\n"
+            "terl evaluate) are refused, naming what differs; --common-levels compares on what\n"
+            "all of them have instead, and says so. A metric or a run left out (bits that are\n"
+            "not finite, an unperturbed return that is not positive) is named on stderr."
         ),
         epilog=(
             "example (the files terl sweep report writes):\n  terl compare --robustness "
@@ -495,41 +547,120 @@ def _add_compare(sub: argparse._SubParsersAction, arguments: bool) -> None:
         help=f"of {', '.join(METRICS)} (default: every one the inputs hold)",
     )
     p.add_argument("--task", help="the task, if the CSVs hold several (e.g. walker-walk)")
+    p.add_argument(
+        "--common-levels",
+        action="store_true",
+        help="compare on the levels and episodes every run of both methods has (and say which) "
+        "instead of refusing runs evaluated on different ones",
+    )
     p.add_argument("-o", "--output", help="also write the table to this Markdown file")
     p.add_argument(
         "--confidence", type=float, default=0.9, help="the intervals' level (%(default)s)"
+    )
+    p.add_argument(
+        "--bootstrap",
+        action="store_true",
+        help="also rliable's measures: each method's interquartile mean and the probability of "
+        "improvement, with stratified bootstrap intervals (refused below 5 seeds a method)",
+    )
+    p.add_argument(
+        "--allow-few-seeds",
+        action="store_true",
+        help="with --bootstrap: compute below 5 seeds anyway (the intervals come out too narrow)",
     )
     p.set_defaults(handler=_compare)
 
 
 def _compare(args: argparse.Namespace) -> int:
     from terl_wrappers.analysis import read_compression, read_results
-    from terl_wrappers.analysis.comparison import METRICS, compare, comparison_table, run_metrics
+    from terl_wrappers.analysis.bootstrap import MIN_BOOTSTRAP_SEEDS
+    from terl_wrappers.analysis.comparison import (
+        METRICS,
+        bootstrap_table,
+        check_evaluations,
+        compare,
+        comparison_table,
+        restrict_to_common,
+        run_metrics,
+    )
     from terl_wrappers.analysis.predictability import read_predictability
     from terl_wrappers.io import atomic_write_text
 
+    if args.allow_few_seeds and not args.bootstrap:
+        raise ValueError("--allow-few-seeds goes with --bootstrap")
+    results = read_results(args.robustness)
+    note = ""
+    if args.common_levels:
+        results, note = restrict_to_common(results, args.method, args.baseline, task=args.task)
     runs = run_metrics(
-        read_results(args.robustness),
+        results,
         read_compression(args.compression) if args.compression else (),
         read_predictability(args.predictability) if args.predictability else (),
     )
     # By default, the metrics that both methods' runs hold.
     sides = (args.method, args.baseline)
-    held = [{n for r in runs if r.method == m for n in r.values} for m in sides]
+    scope = [r for r in runs if r.method in sides and args.task in (None, r.task)]
+    held = [{n for r in scope if r.method == m for n in r.values} for m in sides]
     metrics = args.metrics or [name for name in METRICS if name in held[0] & held[1]]
+    _say_what_is_left_out(args, scope, metrics)
     if not metrics:
         raise ValueError(f"the inputs hold no metric of both {args.method!r} and {args.baseline!r}")
+    # Every metric's mismatched levels in one message, before any comparison.
+    check_evaluations(runs, args.method, args.baseline, metrics, task=args.task)
     table = comparison_table(
         [
             compare(runs, args.method, args.baseline, m, task=args.task, confidence=args.confidence)
             for m in metrics
         ]
     )
-    print(table, end="")
+    text = f"{note}\n\n{table}" if note else table
+    if args.bootstrap:
+        comparisons = [
+            compare(runs, args.method, args.baseline, m, task=args.task, confidence=args.confidence)
+            for m in metrics
+        ]
+        fewest = min(len(v) for c in comparisons for v in (c.method_values, c.baseline_values))
+        if fewest < MIN_BOOTSTRAP_SEEDS and args.allow_few_seeds:
+            print(
+                f"terl compare: --allow-few-seeds: {fewest} seed(s) in a method; bootstrap "
+                "intervals this small understate the uncertainty (Welch's above does not)",
+                file=sys.stderr,
+            )
+        text += "\n" + bootstrap_table(comparisons, allow_few_seeds=args.allow_few_seeds)
+    print(text, end="")
     if args.output:
-        atomic_write_text(args.output, table)
+        atomic_write_text(args.output, text)
         print(args.output)
     return 0
+
+
+def _say_what_is_left_out(
+    args: argparse.Namespace, scope: Sequence[Any], metrics: Sequence[str]
+) -> None:
+    """Name on stderr each run left out of a compared metric, and each metric not compared.
+
+    A metric is not compared by default when a method has no run with it; said where a run's
+    inputs held its data (``RunMetrics.missing``), another run has it, or its file was given.
+    """
+    from terl_wrappers.analysis.comparison import METRICS
+
+    given = {"compressed_bytes": args.compression, "shared_bits": args.predictability}
+    for name, metric in METRICS.items():
+        why = [f"{r.run}: {r.missing[name]}" for r in scope if name in r.missing]
+        if name in metrics:
+            for reason in why:
+                print(f"terl compare: left out of {metric.label}: {reason}", file=sys.stderr)
+            continue
+        has = any(name in r.values for r in scope)
+        if args.metrics or not (why or has or given.get(name)):
+            continue
+        lacking = [
+            m
+            for m in (args.method, args.baseline)
+            if not any(name in r.values for r in scope if r.method == m)
+        ]
+        said = "; ".join([*(f"no run of {m!r} has it" for m in lacking), *why])
+        print(f"terl compare: {metric.label} not compared: {said}", file=sys.stderr)
 
 
 def _add_video(sub: argparse._SubParsersAction, arguments: bool) -> None:
@@ -665,7 +796,14 @@ def _add_sweep(sub: argparse._SubParsersAction, arguments: bool) -> None:
     common(q)
     backend(q)
     q.add_argument("--scripts-dir", help="the scripts' folder (default: the checkout's)")
-    q.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    q.add_argument(
+        "--dry-run",
+        action="store_true",
+        help=(
+            "print the commands, run nothing: no script is imported either, so the scripts' "
+            "parsers do not check the flags (a real run has them checked before any run starts)"
+        ),
+    )
     q.set_defaults(handler=_sweep_run)
 
     q = actions.add_parser(
@@ -795,6 +933,7 @@ _COMMANDS: dict[str, Callable[[argparse._SubParsersAction, bool], None]] = {
     "plot": _add_plot,
     "tables": _add_tables,
     "predictability": _add_predictability,
+    "smoothness": _add_smoothness,
     "compare": _add_compare,
     "video": _add_video,
     "sweep": _add_sweep,

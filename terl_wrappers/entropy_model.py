@@ -59,12 +59,22 @@ class EntropyModelConfig:
     log_std_max: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("obs_dim", "action_dim", "latent_dim", "hidden_dim"):
+        # Frozen: plain Python values (not NumPy scalars or bools) are written past __setattr__,
+        # as checkpoints hold them (to_dict).
+        for name in ("obs_dim", "action_dim", "latent_dim", "hidden_dim", "num_layers"):
             value = getattr(self, name)
-            if not isinstance(value, int | np.integer) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if self.num_layers < 2:
-            raise ValueError(f"num_layers must be at least 2, got {self.num_layers}")
+            minimum = 2 if name == "num_layers" else 1
+            is_int = isinstance(value, int | np.integer) and not isinstance(value, bool)
+            if not is_int or value < minimum:
+                wanted = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+                raise ValueError(f"{name} must be {wanted}, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        for name in ("log_std_min", "log_std_max"):
+            value = getattr(self, name)
+            real = isinstance(value, int | float | np.integer | np.floating)
+            if isinstance(value, bool) or not real:
+                raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
+            object.__setattr__(self, name, float(value))
         if not (
             math.isfinite(self.log_std_min)
             and math.isfinite(self.log_std_max)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -24,16 +25,97 @@ CHECKPOINT_FORMAT = "terl-wrappers/entropy-model"
 CHECKPOINT_VERSION = 2
 #: Bounds of alpha under dual ascent (``target_bits``), as in ``sac_terl.py --autotune-alpha``.
 ALPHA_BOUNDS = (1e-8, 1.0)
+#: Relative slack with which alpha is checked against :data:`ALPHA_BOUNDS` (by the config, the
+#: ``alpha`` setter and loading). ``log alpha`` is a float32 tensor: its clamp at ``log 1e-8``
+#: holds alpha at 9.999997e-09, and float32 rounding moves alpha by up to about 1e-6 of itself
+#: near 1e-8. Every alpha that dual ascent reaches is within the slack.
+ALPHA_BOUNDS_RTOL = 1e-5
+#: Largest ``|target_bits|`` (bits per step) accepted. The sharpest predictor costs about -5.9
+#: bits per action dimension (its log std bound -5) and an uninformed one a few bits, so no task
+#: needs a budget a million bits from zero. Far larger targets only break the float32 dual step:
+#: its squared gradient (the gap in bits) overflows from about 1.8e19 and freezes alpha, and the
+#: gap itself overflows beyond 3.4e38 and makes alpha NaN.
+TARGET_BITS_LIMIT = 1e6
+#: Largest seed: ``torch.manual_seed`` takes at most a 64-bit unsigned integer.
+MAX_SEED = 2**64 - 1
+
+
+def real_number(name: str, value: object) -> float:
+    """``value`` as a Python float, or a TypeError naming the setting ``name``.
+
+    Python and NumPy ints and floats are real numbers; ``bool`` and strings are not.
+
+    Example:
+        >>> real_number("learning_rate", np.float32(0.5))
+        0.5
+        >>> real_number("learning_rate", "1e-3")
+        Traceback (most recent call last):
+        ...
+        TypeError: learning_rate must be a real number (a Python or NumPy int or float), got ...
+    """
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise TypeError(
+            f"{name} must be a real number (a Python or NumPy int or float), got "
+            f"{type(value).__name__} {value!r}"
+        )
+    return float(value)
 
 
 def validate_alpha(alpha: float) -> float:
     """``alpha`` as a float, or a clear error if it is no finite number >= 0."""
-    if isinstance(alpha, bool) or not isinstance(alpha, int | float | np.floating | np.integer):
-        raise TypeError(f"alpha must be a real number, got {type(alpha).__name__}")
-    alpha = float(alpha)
+    alpha = real_number("alpha", alpha)
     if not math.isfinite(alpha) or alpha < 0:
         raise ValueError(f"alpha must be finite and >= 0, got {alpha}")
     return alpha
+
+
+def alpha_within_bounds(alpha: float) -> bool:
+    """Whether ``alpha`` is in :data:`ALPHA_BOUNDS` up to :data:`ALPHA_BOUNDS_RTOL` (as every
+    alpha that dual ascent reaches is)."""
+    low, high = ALPHA_BOUNDS
+    return low * (1 - ALPHA_BOUNDS_RTOL) <= alpha <= high * (1 + ALPHA_BOUNDS_RTOL)
+
+
+def _alpha_bounds_text() -> str:
+    low, high = ALPHA_BOUNDS
+    return f"[{low:g}, {high:g}] (ALPHA_BOUNDS, up to a relative {ALPHA_BOUNDS_RTOL:g})"
+
+
+def _integer(name: str, value: object, minimum: int) -> int:
+    """``value`` as a Python int >= ``minimum``, or a ValueError naming the setting ``name``."""
+    if not _is_int(value) or value < minimum:  # type: ignore[operator]
+        wanted = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+        hint = "; pass an int, not a bool" if isinstance(value, bool) else ""
+        raise ValueError(f"{name} must be {wanted}, got {value!r}{hint}")
+    return int(value)  # type: ignore[call-overload]
+
+
+def _checked_device(device: object) -> str:
+    """``device`` as torch's string, or an error if torch does not know it or this machine
+    lacks it (found now, not at the first update)."""
+    try:
+        parsed = torch.device(device)  # type: ignore[call-overload]
+    except (RuntimeError, TypeError) as err:
+        raise ValueError(
+            f"device must be a torch device such as 'cpu' or 'cuda', got {device!r} ({err})"
+        ) from None
+    if parsed.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            raise ValueError(
+                f"device={device!r} needs CUDA, which this machine's torch lacks "
+                "(torch.cuda.is_available() is False); use device='cpu'"
+            )
+        if parsed.index is not None and parsed.index >= count:
+            raise ValueError(
+                f"device={device!r}: this machine has {count} CUDA device(s), cuda:0 to "
+                f"cuda:{count - 1}; pick one of them"
+            )
+    elif parsed.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(
+            f"device={device!r} needs Apple's MPS, which this machine lacks; use device='cpu'"
+        )
+    return str(parsed)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -55,13 +137,15 @@ class TrainingConfig:
     alpha: float = 1e-5
     """Weight of the bonus ``alpha * log q``; the paper grid-searched it per task (1e-4 on
     walker-walk, 1e-5 elsewhere). ``0.0`` gives the raw reward while the model still trains.
-    With ``target_bits``, the starting value, which must then be positive."""
+    With ``target_bits``, the starting value, which must then be in :data:`ALPHA_BOUNDS`."""
     target_bits: float | None = None
     """Bits per step (``-log2 q`` of the sampled batches) for alpha to hold by dual ascent: after
     each update alpha grows while the bits exceed the target and shrinks while they are below,
     within :data:`ALPHA_BOUNDS`. ``None`` keeps alpha where it is set. Bits of continuous
     actions are differential: a sharp predictor gives negative values (e.g. -5 on a
-    6-dimensional action)."""
+    6-dimensional action). It must be finite with ``|target_bits| <= 1e6``
+    (:data:`TARGET_BITS_LIMIT`): no action costs anywhere near that, and larger gaps break the
+    float32 dual step."""
     alpha_lr: float = 3e-4
     """Adam learning rate of ``log alpha`` under ``target_bits``."""
     learning_starts: int = 1_000
@@ -79,33 +163,50 @@ class TrainingConfig:
     buffer_size: int = 100_000
     """Transitions kept for training; the oldest are overwritten."""
     device: str | torch.device = "cpu"
-    """Torch device of the model's updates (kept as a string). Per-step scoring always runs on
-    the CPU."""
+    """Torch device of the model's updates (kept as a string); it must exist on this machine.
+    Per-step scoring always runs on the CPU."""
     seed: int | None = None
     """Seeds the model's initialization and its replay sampling; the global torch RNG is left
-    untouched."""
+    untouched. At most ``2**64 - 1`` (:data:`MAX_SEED`), as ``torch.manual_seed`` takes."""
 
     def __post_init__(self) -> None:
-        # Frozen: normalized values are written past the dataclass's __setattr__.
+        # Frozen: normalized values are written past the dataclass's __setattr__. They become
+        # plain Python values (NumPy scalars too), as a checkpoint must hold them.
         object.__setattr__(self, "alpha", validate_alpha(self.alpha))
         for name in ("learning_rate", "alpha_lr"):
-            value = getattr(self, name)
+            value = real_number(name, getattr(self, name))
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be positive, got {value}")
+                raise ValueError(f"{name} must be finite and > 0, got {value}")
+            object.__setattr__(self, name, value)
         if self.target_bits is not None:
-            if not math.isfinite(self.target_bits):
-                raise ValueError(f"target_bits must be finite or None, got {self.target_bits}")
+            bits = real_number("target_bits", self.target_bits)
+            if not (math.isfinite(bits) and abs(bits) <= TARGET_BITS_LIMIT):
+                raise ValueError(
+                    f"target_bits must be None or a finite number of bits per step with "
+                    f"|target_bits| <= {TARGET_BITS_LIMIT:g} (TARGET_BITS_LIMIT), got {bits}"
+                )
+            object.__setattr__(self, "target_bits", bits)
             if self.alpha <= 0:
                 raise ValueError("target_bits needs a positive starting alpha")
+            if not alpha_within_bounds(self.alpha):
+                raise ValueError(
+                    f"under target_bits the starting alpha must be in {_alpha_bounds_text()}, "
+                    f"where dual ascent keeps alpha; got alpha={self.alpha}: pass a starting "
+                    "alpha in that range, or target_bits=None for a fixed alpha"
+                )
         for name in ("batch_size", "buffer_size", "train_every", "gradient_steps"):
-            value = getattr(self, name)
-            if not _is_int(value) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if not _is_int(self.learning_starts) or self.learning_starts < 0:
-            raise ValueError(f"learning_starts must be >= 0, got {self.learning_starts!r}")
-        if self.seed is not None and (not _is_int(self.seed) or self.seed < 0):
-            raise ValueError(f"seed must be None or an integer >= 0, got {self.seed!r}")
-        object.__setattr__(self, "device", str(torch.device(self.device)))
+            object.__setattr__(self, name, _integer(name, getattr(self, name), 1))
+        object.__setattr__(
+            self, "learning_starts", _integer("learning_starts", self.learning_starts, 0)
+        )
+        if self.seed is not None:
+            if not _is_int(self.seed) or not 0 <= self.seed <= MAX_SEED:
+                raise ValueError(
+                    f"seed must be None or an integer in [0, 2**64 - 1] (torch.manual_seed's "
+                    f"range), got {self.seed!r}"
+                )
+            object.__setattr__(self, "seed", int(self.seed))
+        object.__setattr__(self, "device", _checked_device(self.device))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -146,9 +247,16 @@ class TerlConfig(TrainingConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if len(self.log_std_bounds) != 2:
-            raise ValueError(f"log_std_bounds must be (low, high), got {self.log_std_bounds}")
-        object.__setattr__(self, "log_std_bounds", tuple(float(b) for b in self.log_std_bounds))
+        for name in ("latent_dim", "hidden_dim"):
+            object.__setattr__(self, name, _integer(name, getattr(self, name), 1))
+        bounds = self.log_std_bounds
+        if not isinstance(bounds, str) and isinstance(bounds, Iterable):
+            bounds = tuple(bounds)
+        if not isinstance(bounds, tuple) or len(bounds) != 2:
+            raise ValueError(f"log_std_bounds must be (low, high), got {self.log_std_bounds!r}")
+        object.__setattr__(
+            self, "log_std_bounds", tuple(real_number("each of log_std_bounds", b) for b in bounds)
+        )
         if self.observation_keys is not None:
             if isinstance(self.observation_keys, str):
                 raise TypeError(
@@ -197,6 +305,11 @@ class TerlConfig(TrainingConfig):
 
 def _is_int(value: object) -> bool:
     return isinstance(value, int | np.integer) and not isinstance(value, bool)
+
+
+def _set_learning_rate(optimizer: torch.optim.Optimizer, lr: float) -> None:
+    for group in optimizer.param_groups:
+        group["lr"] = lr
 
 
 class OnlineEntropyTrainer:
@@ -274,11 +387,15 @@ class OnlineEntropyTrainer:
     def alpha(self, value: float) -> None:
         value = validate_alpha(value)
         if self._log_alpha is not None:
+            if not alpha_within_bounds(value):
+                raise ValueError(
+                    f"under target_bits alpha must be in {_alpha_bounds_text()}, got {value}; "
+                    "set an alpha in that range (dual ascent keeps it there)"
+                )
             low, high = ALPHA_BOUNDS
-            if not low <= value <= high:
-                raise ValueError(f"under target_bits alpha must be in {ALPHA_BOUNDS}, got {value}")
             with torch.no_grad():
-                self._log_alpha.fill_(math.log(value))
+                # Within the slack but past a bound, log alpha stays where the clamp holds it.
+                self._log_alpha.fill_(math.log(value)).clamp_(math.log(low), math.log(high))
         self._alpha = value
 
     @property
@@ -415,7 +532,12 @@ class OnlineEntropyTrainer:
         }
 
     def load_state_dict(self, state: dict[str, object], *, source: str = "checkpoint") -> None:
-        """Restore what :meth:`state_dict` gave; the shapes must match this trainer's."""
+        """Restore what :meth:`state_dict` gave; the shapes must match this trainer's.
+
+        The optimizers' moments and step counts come from ``state``; their learning rates stay
+        this trainer's (``training.learning_rate`` and ``training.alpha_lr``), so the settings
+        given to the wrapper win over the saved ones.
+        """
         if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
             raise ValueError(f"{source} is not a terl-wrappers entropy-model checkpoint")
         if state.get("version") != CHECKPOINT_VERSION:
@@ -442,9 +564,12 @@ class OnlineEntropyTrainer:
             )
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
+        # load_state_dict restores the saved param groups' learning rates: the config's win.
+        _set_learning_rate(self.optimizer, self.training.learning_rate)
         self.num_updates = int(state["num_updates"])
         if self._alpha_optimizer is not None:  # a learned alpha is state; a fixed one is a setting
             self._alpha_optimizer.load_state_dict(state["alpha_optimizer"])
+            _set_learning_rate(self._alpha_optimizer, self.training.alpha_lr)
             self.alpha = float(state["alpha"])
         self.fast.refresh()
 
@@ -453,7 +578,8 @@ class OnlineEntropyTrainer:
         return atomic_torch_save(self.state_dict(), path)
 
     def load(self, path: str | os.PathLike[str]) -> None:
-        """Read a file written by :meth:`save` (for the same spaces and model shape)."""
+        """Read a file written by :meth:`save` (for the same spaces and model shape); the
+        learning rates stay this trainer's (see :meth:`load_state_dict`)."""
         self.load_state_dict(
             load_torch_file(path, what="entropy-model checkpoint"), source=str(path)
         )

@@ -223,6 +223,72 @@ def test_compare_refuses_what_it_cannot_compare():
     assert comparison.compare(other_task, "a", "b", "return", task="walker-walk").difference == -2
 
 
+def _evaluated(run, method, levels, episodes=2, base=100.0, kept=0.5):
+    """Rows of one run: unperturbed at ``base``, each perturbed level at ``kept * base``."""
+    blocks = {("none", 0.0): [base] * episodes}
+    blocks.update({(pert, level): [kept * base] * episodes for pert, level in levels})
+    return _episodes(run, method, int(run[-1]), blocks)
+
+
+MASS_AND_NOISE = [("mass", 0.5), ("mass", 1.5), ("action_noise", 0.1), ("action_noise", 0.2)]
+
+
+def test_compare_refuses_runs_evaluated_on_other_levels_and_can_use_the_shared_ones():
+    rows = [
+        *_evaluated("a1", "a", MASS_AND_NOISE, kept=0.8),
+        *_evaluated("a2", "a", MASS_AND_NOISE, kept=0.9),
+        *_evaluated("b1", "b", MASS_AND_NOISE, kept=0.5),
+        # An interrupted evaluation: b2 lacks a mass level and an action-noise level, where it
+        # would have kept little; its mean over what it has would look better than it is.
+        *_evaluated("b2", "b", [("mass", 0.5), ("action_noise", 0.1)], kept=0.6),
+    ]
+    runs = comparison.run_metrics(rows)
+    with pytest.raises(ValueError, match="not evaluated alike") as info:
+        comparison.compare(runs, "a", "b", "kept_mass")
+    message = str(info.value)
+    assert "b2 lacks mass 1.5\n" in message and "--common-levels" in message
+    with pytest.raises(ValueError, match=r"b2 lacks mass 1\.5; action_noise 0\.2"):
+        comparison.check_evaluations(runs, "a", "b", ["kept_mass", "kept_action_noise"])
+    assert comparison.compare(runs, "a", "b", "return").difference == 0  # no level missing
+
+    common, note = comparison.restrict_to_common(rows, "a", "b")
+    assert note == (
+        "Compared on the levels and episodes all 4 runs of 'a' and 'b' on walker-walk have: "
+        "unperturbed; mass 0.5; action_noise 0.1 (episodes 0, 1 of each). Left out: mass 1.5; "
+        "action_noise 0.2."
+    )
+    result = comparison.compare(comparison.run_metrics(common), "a", "b", "kept_mass")
+    assert result.method_values == (80.0, 90.0) and result.baseline_values == (50.0, 60.0)
+
+
+def test_compare_refuses_runs_evaluated_with_other_episode_counts():
+    rows = [*_evaluated("a1", "a", [("mass", 0.5)], episodes=3)]
+    rows += _evaluated("a2", "a", [("mass", 0.5)], episodes=3)
+    rows += _evaluated("b1", "b", [("mass", 0.5)], episodes=1)
+    runs = comparison.run_metrics(rows)
+    with pytest.raises(ValueError, match=r"episodes per level: 3 in a1, a2; 1 in b1\n"):
+        comparison.compare(runs, "a", "b", "return")
+    common, note = comparison.restrict_to_common(rows, "a", "b")
+    assert "(episodes 0 of each). Left out: episodes 1, 2." in note
+    assert {r.episode for r in common} == {0}
+    assert comparison.compare(comparison.run_metrics(common), "a", "b", "return").difference == 0
+    no_baseline = [r for r in rows if not (r.run == "b1" and r.perturbation == "none")]
+    with pytest.raises(ValueError, match="share no unperturbed episodes"):
+        comparison.restrict_to_common(no_baseline, "a", "b")
+
+
+def test_run_metrics_says_why_a_run_lacks_a_metric():
+    rows = _evaluated("b1", "b", [("mass", 0.5)], base=-10.0)
+    bits = [RunBits("b1", "walker-walk", "b", 1, math.nan, math.nan, 900)]
+    (metrics,) = comparison.run_metrics(rows, (), bits)
+    assert metrics.values == {"return": -10.0}
+    assert metrics.missing["kept_mass"] == "its unperturbed mean return (-10) is not positive"
+    assert metrics.missing["shared_bits"].startswith(
+        "its shared_bits in the predictability results is nan"
+    )
+    assert metrics.blocks == {("none", 0.0): frozenset({0, 1}), ("mass", 0.5): frozenset({0, 1})}
+
+
 # -------------------------------------------------------------------------------- compression
 def test_periodic_trajectories_compress_better_than_noise_with_every_compressor():
     t = np.arange(1000)
@@ -337,6 +403,44 @@ def test_run_names_and_labels(tmp_path):
     (other / "events.out.tfevents.2.host").write_bytes(b"")
     with pytest.raises(ValueError, match="unique"):
         find_runs([folder, other], needs="events")
+
+
+def _trajectories(folder: Path) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    np.savez(
+        folder / "eval_trajectories.npz",
+        states=np.zeros((5, 17)),
+        actions=np.zeros((5, 6)),
+        lengths=np.array([5]),
+    )
+
+
+def test_a_folder_holding_a_run_file_and_run_folders_gives_all_of_them(tmp_path):
+    runs = tmp_path / "runs"
+    # --run-name . wrote a run into runs/ itself, beside two run folders.
+    for folder in (runs, runs / "cheetah-run__sac__seed1", runs / "cheetah-run__sac__seed2"):
+        _trajectories(folder)
+        _save_tiny_policy(folder)
+    with pytest.warns(UserWarning, match=r"runs holds a model\.pt of its own and 2 run folder"):
+        found = find_runs(runs, needs="model.pt")
+    assert [r.run for r in found] == ["runs", "cheetah-run__sac__seed1", "cheetah-run__sac__seed2"]
+    with pytest.warns(UserWarning, match="analysing all 3"):
+        path = compression.measure_compressibility(runs, tmp_path / "c.csv")
+    assert len({r.run for r in compression.read_compression(path)}) == 3  # was 1 of 3
+    # A run folder alone is one run, without a warning.
+    (run,) = find_runs(runs / "cheetah-run__sac__seed1", needs="model.pt")
+    assert run.run == "cheetah-run__sac__seed1"
+
+
+def test_a_stray_file_that_is_no_run_beside_run_folders_is_refused_clearly(tmp_path):
+    runs = tmp_path / "runs"
+    _save_tiny_policy(runs / "cheetah-run__sac__seed1")
+    torch.save(torch.zeros(3), runs / "model.pt")  # a stray file: no run's metadata
+    with pytest.raises(
+        ValueError, match=r"holds a model\.pt of its own beside 1 run folder"
+    ) as info:
+        find_runs(runs, needs="model.pt")
+    assert f"Move the stray file out of {runs}" in str(info.value)
 
 
 @pytest.mark.parametrize("content", ["{not json", "[1, 2]", ""])
@@ -720,6 +824,38 @@ def test_evaluate_robustness_rejects_bad_inputs(tmp_path):
     other.write_text("a,b\n1,2\n")
     with pytest.raises(ValueError, match="not a robustness CSV"):
         robustness.evaluate_robustness(tmp_path / "a", GRID, episodes=1, output=other)
+
+
+def test_evaluating_on_a_task_of_other_sizes_is_refused_with_the_sizes(tmp_path):
+    policy = _save_tiny_policy(tmp_path / "runs" / "cheetah-run__sac__seed1")
+    with pytest.raises(ValueError, match="does not fit dm_control/walker-walk-v0") as info:
+        robustness.evaluate_robustness(
+            tmp_path / "runs",
+            {"mass": [0.5]},
+            episodes=1,
+            output=tmp_path / "r.csv",
+            env_id="dm_control/walker-walk-v0",
+            progress=False,
+        )
+    assert str(info.value).startswith(f"policy file {policy} (trained on {CHEETAH})")
+    assert "observations of 17 numbers, dm_control/walker-walk-v0 gives 24" in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("content", "said"),
+    [
+        (torch.zeros(3), "it holds a Tensor"),
+        ({"format": "terl-wrappers/policy", "version": 1, "algorithm": "sac"}, "KeyError"),
+    ],
+)
+def test_a_policy_file_that_is_no_policy_is_named_in_the_error(tmp_path, content, said):
+    from terl_wrappers.rl import load_policy
+
+    path = tmp_path / "model.pt"
+    torch.save(content, path)
+    with pytest.raises(ValueError, match=said) as info:
+        load_policy(path)
+    assert str(path) in str(info.value) and "pass the model.pt" in str(info.value)
 
 
 def test_run_info_from_a_renamed_policy_file(tmp_path):

@@ -361,6 +361,104 @@ def test_compare_prints_each_metric_and_writes_the_table(tmp_path, capsys):
     assert "no metric of both 'sac_terl' and 'ppo'" in capsys.readouterr().err
 
 
+def _robustness_csv(path: Path, blocks_of: dict[str, list[tuple[str, float]]]) -> Path:
+    """Rows of each run (``cheetah-run__<method>__seed<n>``) at its blocks, 2 episodes each."""
+    from terl_wrappers.analysis.robustness import COLUMNS, EpisodeResult
+
+    rows = [",".join(COLUMNS)]
+    for run, blocks in blocks_of.items():
+        method, seed = run.split("__")[1], int(run[-1])
+        for pert, level in [("none", 0.0), *blocks]:
+            value = 50.0 + seed if pert == "none" else 20.0 + seed
+            for episode in (0, 1):
+                result = EpisodeResult(
+                    run, "cheetah-run", method, seed, pert, level, episode, value, 9
+                )
+                rows.append(",".join(result.to_row()))
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+def test_compare_refuses_runs_evaluated_on_other_levels_unless_told_which_to_use(tmp_path, capsys):
+    full = [("mass", 0.5), ("mass", 1.5), ("action_noise", 0.1)]
+    csv = _robustness_csv(
+        tmp_path / "robustness.csv",
+        {
+            "cheetah-run__sac_terl__seed1": full,
+            "cheetah-run__sac_terl__seed2": full,
+            "cheetah-run__sac__seed1": full,
+            "cheetah-run__sac__seed2": [("mass", 0.5)],  # interrupted
+        },
+    )
+    args = ["compare", "--robustness", str(csv), "--method", "sac_terl", "--baseline", "sac"]
+    assert main(args) == 2  # was 0, with sac's seed 2 averaged over fewer levels
+    err = capsys.readouterr().err
+    assert "terl compare: error: the runs of 'sac_terl' and 'sac' on cheetah-run" in err
+    assert "cheetah-run__sac__seed2 lacks mass 1.5; action_noise 0.1\n" in err
+    assert "--common-levels" in err
+
+    md = tmp_path / "compare.md"
+    assert main([*args, "--common-levels", "-o", str(md)]) == 0
+    text = md.read_text()
+    assert text.startswith(
+        "Compared on the levels and episodes all 4 runs of 'sac_terl' and 'sac' on "
+        "cheetah-run have: unperturbed; mass 0.5 (episodes 0, 1 of each). Left out: mass 1.5; "
+        "action_noise 0.1.\n\n| task |"
+    )
+    assert "performance kept under mass change" in text and "action noise" not in text
+    assert text in capsys.readouterr().out
+
+
+def test_compare_says_why_a_metric_is_missing_and_refuses_a_csv_of_another_kind(tmp_path, capsys):
+    from terl_wrappers.analysis.predictability import RunBits, write_predictability
+
+    names = [f"cheetah-run__{m}__seed{s}" for m in ("sac_terl", "sac") for s in (1, 2)]
+    csv = _robustness_csv(tmp_path / "robustness.csv", {n: [("mass", 0.5)] for n in names})
+    bits = [
+        RunBits(n, "cheetah-run", n.split("__")[1], int(n[-1]), np.nan, float(i), 19)
+        for i, n in enumerate(names)
+    ]
+    bits[0] = RunBits(names[0], "cheetah-run", "sac_terl", 1, np.nan, np.nan, 19)
+    bits[1] = RunBits(names[1], "cheetah-run", "sac_terl", 2, np.nan, np.nan, 19)
+    predictability = write_predictability(bits, tmp_path / "bits.csv")
+    args = ["compare", "--robustness", str(csv), "--method", "sac_terl", "--baseline", "sac"]
+    assert main([*args, "--predictability", str(predictability)]) == 0
+    captured = capsys.readouterr()
+    assert "shared predictor" not in captured.out
+    assert (
+        "terl compare: bits per step, shared predictor not compared: no run of 'sac_terl' has "
+        "it; cheetah-run__sac_terl__seed1: its shared_bits in the predictability results is nan"
+    ) in captured.err  # was dropped without a word
+
+    assert main([*args, "--predictability", str(csv)]) == 2
+    err = capsys.readouterr().err
+    assert f"terl compare: error: {csv} is not a predictability CSV" in err  # was a KeyError
+
+
+def test_predictability_skips_and_names_a_run_it_cannot_score(runs, tmp_path, capsys):
+    runs = _copy_runs(runs, tmp_path / "runs")
+    npz = runs / "cheetah-run__sac__seed2" / "eval_trajectories.npz"
+    npz.write_bytes(npz.read_bytes()[:60])  # truncated: was a raw BadZipFile traceback
+    csv = tmp_path / "bits.csv"
+    assert main(["predictability", str(runs), "-o", str(csv), "--epochs", "1"]) == 1
+    err = capsys.readouterr().err
+    assert f"skipped cheetah-run__sac__seed2: evaluation trajectories {npz} cannot be read" in err
+    from terl_wrappers.analysis.predictability import read_predictability
+
+    assert len(read_predictability(csv)) == 3
+
+
+def test_video_on_a_task_of_other_sizes_is_refused_with_the_sizes(runs, tmp_path, capsys):
+    run = runs / "cheetah-run__sac__seed1"
+    args = ["video", str(run), "-o", str(tmp_path / "v.gif"), "--steps", "2"]
+    args += ["--width", "16", "--height", "16", "--env-id", "dm_control/walker-walk-v0"]
+    assert main(args) == 2  # was a matmul error from deep inside the rollout
+    err = capsys.readouterr().err
+    assert f"terl video: error: policy file {run / 'model.pt'} (trained on {CHEETAH})" in err
+    assert "observations of 17 numbers, dm_control/walker-walk-v0 gives 24" in err
+    assert not (tmp_path / "v.gif").exists()
+
+
 def test_errors_for_missing_inputs(runs, tmp_path, capsys):
     assert main(["evaluate", str(tmp_path / "nothing"), "-o", str(tmp_path / "r.csv")]) == 2
     assert "terl evaluate: error:" in capsys.readouterr().err

@@ -101,12 +101,32 @@ def test_network_shapes_follow_the_paper():
         ({"num_layers": 1}, "num_layers"),
         ({"log_std_min": 2.0, "log_std_max": -2.0}, "log_std_min"),
         ({"log_std_min": -math.inf}, "log_std_min"),
+        ({"hidden_dim": True}, "hidden_dim must be a positive integer, got True"),
+        ({"num_layers": 3.0}, "num_layers must be an integer >= 2"),
     ],
 )
 def test_config_rejects_bad_values(kwargs, match):
     base = {"obs_dim": 4, "action_dim": 2}
     with pytest.raises(ValueError, match=match):
         EntropyModelConfig(**{**base, **kwargs})
+
+
+def test_config_holds_plain_python_values_for_checkpoints():
+    config = EntropyModelConfig(
+        obs_dim=np.int64(4), action_dim=np.int32(2), latent_dim=np.uint8(8), log_std_min=-4
+    )
+    assert config.to_dict() == {
+        "obs_dim": 4,
+        "action_dim": 2,
+        "latent_dim": 8,
+        "hidden_dim": 256,
+        "num_layers": 3,
+        "log_std_min": -4.0,
+        "log_std_max": 2.0,
+    }
+    assert [type(v) for v in config.to_dict().values()] == [int] * 5 + [float] * 2
+    with pytest.raises(TypeError, match="log_std_max must be a real number, got str"):
+        EntropyModelConfig(obs_dim=4, action_dim=2, log_std_max="2")
 
 
 def test_trajectory_log_q_scores_every_step_with_a_next_state_one_step_episodes_included():

@@ -118,6 +118,46 @@ def test_relabeling_buffer_recomputes_rewards_with_the_current_model():
     assert buffer.episode_starts[0, 0] and not buffer.episode_starts[1:120].any()
 
 
+def test_relabeling_stays_exact_after_the_resets_of_a_second_and_a_resumed_learn(
+    tmp_path, periodic_env_cls
+):
+    # Episodes of 50 steps, learn() calls of 30 vector steps (60 timesteps of 2 envs): each call
+    # after the first begins with SB3's reset() in mid-episode, which no done flag announces.
+    venv = TerlVecEnvWrapper(
+        DummyVecEnv([lambda: periodic_env_cls(episode_length=50)] * 2), alpha=0.5, seed=0
+    )
+    venv.freeze()  # a fixed model: relabeling must give back each collected bonus
+    sac = dict(learning_starts=40, batch_size=16, policy_kwargs={"net_arch": [16, 16]}, seed=0)
+    model = SAC("MlpPolicy", venv, replay_buffer_class=TerlReplayBuffer, **sac)
+    model.learn(60, callback=TerlCallback())
+    model.learn(60, callback=TerlCallback())  # reset_num_timesteps=True: a reset()
+    model.save(tmp_path / "sac.zip")
+    model.save_replay_buffer(tmp_path / "replay.pkl")
+    resumed = SAC.load(tmp_path / "sac.zip", env=venv)
+    resumed.load_replay_buffer(tmp_path / "replay.pkl")
+    resumed.learn(60, callback=TerlCallback(), reset_num_timesteps=False)  # a reset(), too
+    assert resumed._n_updates > 0  # SAC trained on relabeled batches as well
+
+    buffer = resumed.replay_buffer
+    assert buffer.pos == 90 and buffer.terl is venv
+    starts = buffer.episode_starts[:90]
+    assert starts[[0, 30, 60]].all() and starts.sum() == 6  # the three reset()s, nothing else
+    assert not buffer.prev_actions[[0, 30, 60]].any()  # the zero start action
+    np.testing.assert_array_equal(buffer.prev_actions[1:30], buffer.actions[0:29])
+    for env in range(2):
+        bonus = venv.relabel_bonus(
+            buffer.observations[:90, env],
+            buffer.actions[:90, env],
+            buffer.next_observations[:90, env],
+            buffer.prev_actions[:90, env],
+            episode_start=starts[:, env],
+            normalized_actions=True,
+        )
+        collected = buffer.rewards[:90, env] - buffer.raw_rewards[:90, env]
+        np.testing.assert_allclose(bonus, collected, rtol=1e-5, atol=1e-5)
+        assert np.abs(collected).min() > 1e-3  # the bonus is there to be compared
+
+
 def test_per_env_wrappers_through_make_vec_env_give_shaped_rewards_and_raw_monitor_returns():
     venv = make_vec_env(
         lambda: make_env(

@@ -79,3 +79,11 @@ def test_plain_sb3_run_and_target_bits(study, tmp_path):
     assert plain["algorithm"] == "sb3_sac" and "alpha" not in plain
     auto = run(study, "--target-bits", "-30", "--alpha", "0.01", *out)
     assert auto["args"]["target_bits"] == -30 and auto["alpha"] > 0
+
+
+@pytest.mark.parametrize("run_name", ["../../escaped", "..", ".", "", "/tmp/elsewhere", "a/b"])
+def test_a_run_name_that_is_not_one_folder_name_is_refused(study, tmp_path, run_name):
+    output_dir = tmp_path / "runs" / "sweep"
+    with pytest.raises(ValueError, match=r"--run-name .*: a run's name is one folder name"):
+        run(study, "--output-dir", str(output_dir), "--run-name", run_name)
+    assert not any(tmp_path.iterdir())  # nothing written, inside --output-dir or out of it

@@ -158,7 +158,8 @@ def wandb_offline_records(run_file: Path) -> list:
     """The protobuf records of an offline W&B run file (``run-<id>.wandb``).
 
     The file is a LevelDB log: a 7-byte header, then 32 KiB blocks of chunks, each with a
-    7-byte header (CRC, length, type: 1 full, 2 first, 3 middle, 4 last) and zero padding.
+    7-byte header (CRC, length, type: 1 full, 2 first, 3 middle, 4 last) and zero padding. A
+    killed run's file ends where W&B stopped writing: a record cut short there is left out.
     """
     from wandb.proto import wandb_internal_pb2
 
@@ -171,6 +172,8 @@ def wandb_offline_records(run_file: Path) -> list:
         if left < 7 or (kind == 0 and length == 0):  # a block's padding
             position += left
             continue
+        if position + 7 + length > len(data):
+            break
         chunks.append(data[position + 7 : position + 7 + length])
         position += 7 + length
         if kind in (1, 4):
@@ -211,6 +214,78 @@ def test_track_syncs_the_scalars_and_arguments_to_an_offline_wandb_run(tmp_path)
         tensorboard = {event.step: event.value for event in logged.Scalars(tag)}
         assert history[tag].keys() == tensorboard.keys()
         np.testing.assert_allclose(list(history[tag].values()), list(tensorboard.values()))
+
+
+def offline_wandb_history(wandb_dir: Path, run_id: str) -> dict[str, dict[int, list[float]]]:
+    """Tag -> step -> values, over the history rows of all offline W&B folders of ``run_id``
+    (one per process that ran the run)."""
+    history = {}
+    for run_file in sorted(wandb_dir.glob(f"offline-run-*-{run_id}/run-{run_id}.wandb")):
+        for record in wandb_offline_records(run_file):
+            if record.WhichOneof("record_type") != "history":
+                continue
+            items = record.history.item  # keys with a "/" come as nested keys
+            row = {i.key or "/".join(i.nested_key): json.loads(i.value_json) for i in items}
+            assert row["_step"] == row["global_step"]  # W&B's step is the env step
+            for tag, value in row.items():
+                if not tag.startswith("_") and tag != "global_step":
+                    history.setdefault(tag, {}).setdefault(row["global_step"], []).append(value)
+    return history
+
+
+def last_logged_step(run_dir: Path) -> int:
+    """The last step of a scalar in the TensorBoard files of ``run_dir`` (-1 for none)."""
+    acc = EventAccumulator(str(run_dir), size_guidance={"scalars": 0}).Reload()
+    return max((e.step for tag in acc.Tags()["scalars"] for e in acc.Scalars(tag)), default=-1)
+
+
+def kill_after_a_checkpoint(process: subprocess.Popen, run_dir: Path, since: int) -> int:
+    """SIGKILL ``process`` once it has written a checkpoint after step ``since`` and logged
+    scalars after it; return the checkpoint's step."""
+    checkpoint = run_dir / "checkpoint.pt"
+
+    def checkpoint_step() -> int:
+        return torch.load(checkpoint, weights_only=False)["step"] if checkpoint.exists() else -1
+
+    deadline = time.monotonic() + 600
+    while process.poll() is None and time.monotonic() < deadline:
+        if since < checkpoint_step() < last_logged_step(run_dir):
+            break
+        time.sleep(0.1)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    assert process.returncode == -signal.SIGKILL, "the run ended before it could be killed"
+    step = checkpoint_step()
+    assert since < step < last_logged_step(run_dir)  # TensorBoard has steps after it
+    return step
+
+
+@pytest.mark.requires("track")
+def test_track_after_forced_kills_and_resumes_holds_each_tensorboard_scalar_once(tmp_path):
+    # Checkpoints at steps 300, 600 and 900 (episodes of 100 steps); a row every 5 steps, so
+    # that W&B writes some of them to disk before a kill.
+    args = tiny_args(tmp_path, total_timesteps=1000, checkpoint_every=300, log_every=5)
+    scratch = {f"WANDB_{name}_DIR": str(tmp_path / "wandb-home") for name in ("CONFIG", "CACHE")}
+    env = {**os.environ, **scratch, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
+    command = [sys.executable, str(SCRIPTS / "sac.py"), *cli(args), "--track", "--run-name", "r"]
+    run_dir = tmp_path / "r"
+    # Killed after a checkpoint and some steps more, resumed; killed again after a later
+    # checkpoint, resumed again to the end.
+    first = kill_after_a_checkpoint(subprocess.Popen(command, env=env), run_dir, since=0)
+    resumed = subprocess.Popen([*command, "--resume"], env=env)
+    kill_after_a_checkpoint(resumed, run_dir, since=first)
+    subprocess.run([*command, "--resume"], env=env, check=True, capture_output=True, timeout=600)
+
+    run_id = (run_dir / "wandb_id").read_text()
+    assert len(list((tmp_path / "wandb").glob(f"offline-run-*-{run_id}"))) == 3
+    wandb_history = offline_wandb_history(tmp_path / "wandb", run_id)
+    logged = EventAccumulator(str(run_dir), size_guidance={"scalars": 0}).Reload()
+    assert sorted(wandb_history) == sorted(logged.Tags()["scalars"])
+    for tag, steps in wandb_history.items():
+        tensorboard = {event.step: [event.value] for event in logged.Scalars(tag)}
+        assert steps == tensorboard, tag  # each (tag, step) once, with TensorBoard's value
+    assert len(wandb_history["charts/episodic_return"]) == 10
+    assert max(wandb_history["charts/SPS"]) == 1000
 
 
 def test_track_without_wandb_fails_before_the_run_starts(tmp_path, monkeypatch):
@@ -300,6 +375,33 @@ def test_run_folder_guards_against_overwrite_and_missing_checkpoints(tmp_path):
         script.main(script.Args(**tiny_args(tmp_path, learning_starts=10), run_name="ls"))
 
 
+BAD_RUN_NAMES = ["../../escaped", "..", ".", "", "/tmp/elsewhere", "a/b", "a\\b"]
+
+
+@pytest.mark.parametrize("run_name", BAD_RUN_NAMES)
+@pytest.mark.parametrize("name", SCRIPT_NAMES)
+def test_a_run_name_that_is_not_one_folder_name_is_refused(tmp_path, name, run_name):
+    script = load_script(name)
+    output_dir = tmp_path / "runs" / "sweep"
+    # As the command line gives it: tyro reads it with the script's own Args.
+    args = tyro.cli(script.Args, args=["--output-dir", str(output_dir), "--run-name", run_name])
+    with pytest.raises(ValueError, match=r"--run-name .*: a run's name is one folder name"):
+        script.main(args)
+    assert not any(tmp_path.iterdir())  # nothing written, inside --output-dir or out of it
+
+
+def test_the_run_folder_refuses_a_run_name_that_leaves_the_output_dir(tmp_path):
+    from terl_wrappers.rl import SACArgs
+    from terl_wrappers.rl.run import RunFolder
+
+    # Also for a caller that builds the folder without validate().
+    with pytest.raises(ValueError, match=r"--run-name '\.\./x'"):
+        RunFolder(SACArgs(output_dir=str(tmp_path / "runs"), run_name="../x"), "sac")
+    assert not any(tmp_path.iterdir())
+    folder = RunFolder(SACArgs(output_dir=str(tmp_path / "runs"), run_name="..x. y"), "sac")
+    assert folder.path == tmp_path / "runs" / "..x. y" and folder.path.is_dir()
+
+
 @pytest.mark.parametrize(
     ("name", "override", "flag"),
     [
@@ -310,6 +412,11 @@ def test_run_folder_guards_against_overwrite_and_missing_checkpoints(tmp_path):
         ("sac", {"init_temperature": -0.1}, "--init-temperature"),
         ("sac_rpc", {"kl_budget": math.nan}, "--kl-budget"),
         ("sac_rpc", {"kl_budget": math.inf}, "--kl-budget"),
+        # A NaN or huge bit target made alpha NaN (or froze it), and the run still exited 0.
+        ("sac_terl", {"autotune_alpha": True, "target_bits": math.nan}, "--target-bits"),
+        ("sac_terl", {"autotune_alpha": True, "target_bits": -math.inf}, "--target-bits"),
+        ("sac_terl", {"autotune_alpha": True, "target_bits": 1e39}, "--target-bits"),
+        ("sac_terl", {"autotune_alpha": True, "target_bits": -2e6}, "--target-bits"),
     ],
 )
 def test_settings_that_cannot_work_are_refused_before_the_run_starts(

@@ -34,7 +34,8 @@ from terl_wrappers.experiments import (
     run_sweep,
 )
 from terl_wrappers.experiments.backends import find_scripts_dir
-from terl_wrappers.experiments.runner import run_job_plan
+from terl_wrappers.experiments.runner import DRY_RUN_NOTE, run_job_plan
+from terl_wrappers.experiments.spec import flag_tokens
 from terl_wrappers.experiments.state import driver_lock
 
 REPO = Path(__file__).resolve().parents[1]
@@ -273,8 +274,13 @@ def test_flags_a_script_refuses_are_refused_before_any_run_starts(tmp_path, caps
     assert "--bogus-flag, 3" in message and not {"╭", "│", "╰"} & set(message)
     assert "cheetah-run__sac__seed" not in message and "sac_terl__seed1" not in message
     assert not spec.output_dir.exists()  # nothing started, not even a state file
-    assert main(["sweep", "run", str(path), "--dry-run"]) == 2
+    # A dry run imports no script, so it cannot ask their parsers; it says so. A real run asks.
+    assert main(["sweep", "run", str(path), "--dry-run"]) == 0
+    printed = capsys.readouterr()
+    assert printed.out.startswith(DRY_RUN_NOTE) and "refuses" not in printed.err
+    assert main(["sweep", "run", str(path), "--no-progress"]) == 2
     assert "sac.py refuses the flags of" in capsys.readouterr().err
+    assert not spec.output_dir.exists()
 
     # A value the script does not offer is refused too; the variant's flags are now fine.
     text = path.read_text().replace("alpha = 0.0", "").replace("bogus-flag = 3", "tau = 'x'")
@@ -282,6 +288,159 @@ def test_flags_a_script_refuses_are_refused_before_any_run_starts(tmp_path, caps
     with pytest.raises(ValueError, match="cheetah-run__sac_terl__seed2:") as refused:
         load_sweep(path).check_flags(scripts)
     assert "--tau" in str(refused.value) and "sac_alpha" not in str(refused.value)
+
+
+SMUGGLED = '["x", "--run-name=../../escaped", "--output-dir", "/elsewhere"]'
+SMUGGLING_TABLES = {
+    "args": f"[args]\nwandb-project-name = {SMUGGLED}",
+    "variants": f'[variants.sac]\nscript = "sac"\nargs = {{ wandb-project-name = {SMUGGLED} }}',
+    "override": f'[[override]]\nmethods = ["sac"]\nargs = {{ wandb-project-name = {SMUGGLED} }}',
+}
+
+
+@pytest.mark.parametrize("table", SMUGGLING_TABLES.values(), ids=SMUGGLING_TABLES)
+def test_a_list_value_that_smuggles_flags_is_refused_in_every_table(tmp_path, table, capsys):
+    # Its tokens came after the sweep's --run-name and --output-dir, and tyro took the last.
+    path = tmp_path / "smuggle.toml"
+    out = tmp_path / "sweep"
+    head = 'name = "x"\nmethods = ["sac"]\ntasks = ["dm_control/cheetah-run-v0"]\nseeds = [1]\n'
+    path.write_text(head + f'output_dir = "{out.as_posix()}"\n' + table + "\n")
+    with pytest.raises(
+        ValueError, match=r"--wandb-project-name = \[.*'--run-name=\.\./\.\./escaped'"
+    ):
+        load_sweep(path)
+    for command in (["--dry-run"], ["--no-progress"]):
+        assert main(["sweep", "run", str(path), *command]) == 2
+        assert "starts with '-', so the script would read it as a flag" in capsys.readouterr().err
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["smuggle.toml"]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        ({"wandb-project-name": "--output-dir=/elsewhere"}, "starts with '-'"),
+        ({"wandb-project-name": ["x", "-o"]}, "the value '-o' starts with '-'"),
+        ({"run-name=../../x": 1}, "'run-name=../../x' is not a flag's name"),
+        ({"alpha 1 --output-dir": 1}, "is not a flag's name"),
+        ({"run_name": "elsewhere"}, "--run-name is set by the sweep for every run; remove it"),
+        ({"output-dir": "/elsewhere"}, "--output-dir is set by the sweep"),
+        ({"env-id": "Pendulum-v1"}, "--env-id is set by the sweep"),
+        ({"resume": False}, "--resume is set by the sweep"),
+        ({"no-resume": True}, "--no-resume (of --resume) is set by the sweep"),
+        ({"progress": True}, "--progress is set by the sweep"),
+        ({"dims": [[1, 2]]}, "a list's items must be strings, numbers or booleans"),
+    ],
+)
+def test_values_and_names_that_would_be_read_as_flags_are_refused(args, message):
+    data = {"name": "x", "methods": ["sac"], "tasks": ["dm_control/walker-walk-v0"], "seeds": 1}
+    tables = {
+        "[args]": {"args": args},
+        "[variants.sac].args": {"variants": {"sac": {"script": "sac", "args": args}}},
+        "[[override]] #1.args": {"override": [{"args": args}]},
+    }
+    for where, change in tables.items():
+        with pytest.raises(ValueError, match=re.escape(f"{where}: ") + ".*" + re.escape(message)):
+            parse_sweep({**data, **change})
+
+
+def test_a_task_id_or_a_programmatic_value_that_looks_like_a_flag_is_refused():
+    data = {"name": "x", "methods": ["sac"], "seeds": 1}
+    with pytest.raises(ValueError, match=r"tasks \['--output-dir=/x'\]: a task id cannot start"):
+        parse_sweep({**data, "tasks": ["--output-dir=/x"]})
+    with pytest.raises(ValueError, match="starts with '-'"):
+        flag_tokens("wandb-project-name", ["x", "--run-name", "y"])  # a RunSpec built in code
+    assert flag_tokens("actor-log-std-min", -5.0) == ["--actor-log-std-min", "-5.0"]
+
+
+def test_negative_numbers_pass_and_lists_only_go_to_sequence_fields(tmp_path):
+    data = {"name": "x", "methods": ["sac"], "tasks": ["dm_control/walker-walk-v0"], "seeds": 1}
+    scripts = REPO / "cleanrl_scripts"
+    # A number cannot name a flag: a negative one is a value, and sac.py's parser reads it so.
+    parse_sweep({**data, "args": {"actor-log-std-min": -5.0}}).check_flags(scripts)
+    spec = parse_sweep({**data, "args": {"wandb-project-name": ["x", "y"]}})
+    with pytest.raises(ValueError) as refused:
+        spec.check_flags(scripts)
+    assert f"{scripts / 'sac.py'} refuses the flags of walker-walk__sac__seed1:" in str(
+        refused.value
+    )
+    assert "--wandb-project-name = ['x', 'y']: the field takes one value; give it one" in str(
+        refused.value
+    )
+    # A field whose type is a sequence takes a list; one that takes one value, in the same
+    # script, does not.
+    folder = tmp_path / "scripts"
+    folder.mkdir()
+    (folder / "seq.py").write_text(textwrap.dedent(ARGS_SCRIPT))
+    seq = {**data, "methods": ["seq"]}
+    parse_sweep({**seq, "args": {"dims": [1, 2], "tags": ["a"]}}).check_flags(folder)
+    with pytest.raises(ValueError, match=r"--label = \['a', 'b'\]: the field takes one value"):
+        parse_sweep({**seq, "args": {"dims": [1, 2], "label": ["a", "b"]}}).check_flags(folder)
+
+
+#: A script that reads its flags with tyro, as cleanrl_scripts/ do, and writes a file when it
+#: is imported (``{marker}``: where).
+ARGS_SCRIPT = """
+    from __future__ import annotations
+
+    import os
+    from dataclasses import dataclass
+
+    import tyro
+
+    if os.environ.get("TERL_TEST_MARKER"):
+        open(os.environ["TERL_TEST_MARKER"], "w").write("imported")
+
+
+    @dataclass
+    class Args:
+        env_id: str = "x"
+        seed: int = 1
+        output_dir: str = "runs"
+        run_name: str | None = None
+        resume: bool = False
+        progress: bool = True
+        torch_threads: int = 0
+        dims: tuple[int, ...] = ()
+        tags: list[str] | None = None
+        label: str = ""
+
+
+    if __name__ == "__main__":
+        tyro.cli(Args)
+"""
+
+
+def test_a_dry_run_imports_no_script(tmp_path, capsys, monkeypatch):
+    marker = tmp_path / "imported.txt"
+    monkeypatch.setenv("TERL_TEST_MARKER", str(marker))
+    folder = tmp_path / "theirs"
+    folder.mkdir()
+    (folder / "seq.py").write_text(textwrap.dedent(ARGS_SCRIPT))
+    path = tmp_path / "theirs.toml"
+    text = f"""
+        name = "theirs"
+        methods = ["seq"]
+        tasks = ["dm_control/cheetah-run-v0"]
+        seeds = [1]
+        output_dir = "{(tmp_path / "out").as_posix()}"
+        scripts_dir = "{folder.as_posix()}"
+        [args]
+        dims = [1, 2]
+    """
+    path.write_text(textwrap.dedent(text))
+    assert main(["sweep", "run", str(path), "--dry-run"]) == 0
+    printed = capsys.readouterr().out
+    assert not marker.exists()  # the script's top-level code did not run
+    assert printed.startswith(DRY_RUN_NOTE + "\n# cheetah-run__seq__seed1: starts\n")
+    assert "--dims 1 2" in printed and "no script was imported or run" in printed
+    assert not (tmp_path / "out").exists()
+    # What the dry run leaves out: the real run's check imports the script (so runs its code).
+    load_sweep(path).check_flags(folder)
+    assert marker.read_text() == "imported"
+    # --help says what --dry-run does not check.
+    with pytest.raises(SystemExit):
+        main(["sweep", "run", "--help"])
+    assert "no script is imported either" in " ".join(capsys.readouterr().out.split())
 
 
 def test_missing_scripts_folder_and_script_are_clear_errors(tmp_path, capsys):

@@ -11,7 +11,7 @@ from gymnasium import spaces
 from gymnasium.utils.env_checker import check_env
 
 from terl_wrappers import TrajectoryEntropyWrapper, make_env
-from terl_wrappers.online_trainer import TerlConfig
+from terl_wrappers.online_trainer import ALPHA_BOUNDS, TARGET_BITS_LIMIT, TerlConfig
 from terl_wrappers.spaces import ActionNormalizer
 
 
@@ -229,6 +229,10 @@ def test_gym_make_rebuilds_the_wrapper_from_its_spec():
     assert isinstance(rebuilt, TrajectoryEntropyWrapper) and rebuilt.config == env.config
 
 
+#: A CUDA device this machine lacks: past its count, or any where it has none.
+MISSING_CUDA_DEVICE = f"cuda:{torch.cuda.device_count()}" if torch.cuda.is_available() else "cuda"
+
+
 @pytest.mark.parametrize(
     ("settings", "error", "match"),
     [
@@ -241,11 +245,64 @@ def test_gym_make_rebuilds_the_wrapper_from_its_spec():
         ({"log_std_bounds": (2.0, -5.0)}, ValueError, "log_std_min"),
         ({"log_std_bounds": (-5.0,)}, ValueError, "log_std_bounds"),
         ({"observation_keys": "velocity"}, TypeError, "observation_keys"),
+        # Issue 25: each names its field and says what it takes.
+        ({"hidden_dim": True}, ValueError, "hidden_dim must be a positive integer.*not a bool"),
+        ({"latent_dim": 16.0}, ValueError, "latent_dim must be a positive integer"),
+        ({"learning_rate": "1e-3"}, TypeError, "learning_rate must be a real number.*str"),
+        ({"learning_rate": True}, TypeError, "learning_rate must be a real number.*bool"),
+        ({"alpha_lr": math.nan}, ValueError, "alpha_lr must be finite"),
+        ({"target_bits": "2"}, TypeError, "target_bits must be a real number"),
+        ({"log_std_bounds": ("-5", 2.0)}, TypeError, "log_std_bounds must be a real number"),
+        ({"seed": 2**70}, ValueError, r"seed must be .* \[0, 2\*\*64 - 1\]"),
+        ({"seed": 2**64}, ValueError, "seed"),
+        ({"seed": 3.0}, ValueError, "seed"),
+        ({"device": "gpu"}, ValueError, "device must be a torch device"),
+        ({"device": MISSING_CUDA_DEVICE}, ValueError, "device='cuda.*CUDA"),
+        ({"alpha": 5, "target_bits": 1.0}, ValueError, "starting alpha must be in .1e-08, 1."),
+        ({"alpha": 1e-9, "target_bits": 1.0}, ValueError, "starting alpha must be in"),
+        ({"target_bits": math.nan}, ValueError, "target_bits must be None or a finite"),
+        ({"target_bits": 1e39}, ValueError, r"\|target_bits\| <= 1e\+06"),
+        ({"target_bits": -1.0000001e6}, ValueError, "TARGET_BITS_LIMIT"),
     ],
 )
 def test_the_config_checks_each_setting_when_made(settings, error, match):
     with pytest.raises(error, match=match):
         TerlConfig(**settings)
+
+
+def test_the_config_keeps_the_edges_of_each_range():
+    config = TerlConfig(seed=2**64 - 1, target_bits=-TARGET_BITS_LIMIT, alpha=ALPHA_BOUNDS[0])
+    assert (config.seed, config.target_bits) == (2**64 - 1, -1e6)
+    assert TerlConfig(target_bits=TARGET_BITS_LIMIT, alpha=ALPHA_BOUNDS[1]).alpha == 1.0
+    # torch takes the largest seed: the wrapper builds and seeds its model with it.
+    TrajectoryEntropyWrapper(gym.make("Pendulum-v1"), config, hidden_dim=8)
+
+
+def test_numpy_settings_become_plain_values_and_their_model_file_loads(tmp_path, periodic_env_cls):
+    settings = dict(
+        alpha=np.float32(0.01),
+        target_bits=np.float64(-3),
+        latent_dim=np.int64(16),
+        hidden_dim=np.int32(32),
+        learning_rate=np.float64(1e-3),
+        batch_size=np.int64(16),
+        learning_starts=np.int64(16),
+        train_every=np.int64(1),
+        log_std_bounds=np.array([-4.0, 1.0]),
+        seed=np.int64(0),
+    )
+    config = TerlConfig(**settings)
+    for name, value in settings.items():
+        kept = getattr(config, name)
+        assert type(kept) is (tuple if name == "log_std_bounds" else type(value.item())), name
+        assert kept == (tuple(value.tolist()) if name == "log_std_bounds" else value), name
+    env = TrajectoryEntropyWrapper(periodic_env_cls(), config)
+    _run(env, 40)
+    assert env.trainer.num_updates > 0
+    path = env.save(tmp_path / "model.pt")
+    other = TrajectoryEntropyWrapper(periodic_env_cls(), config)
+    other.load(path)  # torch.load(weights_only=True): only plain values and tensors
+    assert other.alpha == env.alpha and other.trainer.num_updates == env.trainer.num_updates
 
 
 def test_the_config_normalizes_device_keys_and_bounds():
@@ -469,3 +526,71 @@ def test_a_learned_alpha_is_saved_and_loaded(tmp_path, periodic_env_cls):
     fixed = TrajectoryEntropyWrapper(periodic_env_cls(), alpha=1e-2, seed=1)
     with pytest.raises(ValueError, match="target_bits"):
         fixed.load(path)
+
+
+def test_alpha_at_its_lower_bound_saves_loads_and_sets_back(tmp_path, periodic_env_cls):
+    # A target far above what any action costs: every dual step shrinks alpha, down to the clamp.
+    kwargs = dict(
+        alpha=1e-2,
+        target_bits=TARGET_BITS_LIMIT,
+        alpha_lr=1.0,
+        learning_starts=16,
+        train_every=1,
+        batch_size=16,
+        hidden_dim=16,
+    )
+    env = TrajectoryEntropyWrapper(periodic_env_cls(), seed=0, **kwargs)
+    seen = []
+    env.reset(seed=0)
+    for _ in range(80):
+        *_, truncated, info = env.step(env.action_space.sample())
+        seen.append(info["terl_alpha"])
+        if truncated:
+            env.reset()
+    assert env.trainer.num_updates > 40
+    # From the first update (the 16th step) on, every dual step lowers alpha: nothing freezes it.
+    assert seen[15] == pytest.approx(1e-2) and np.all(np.diff(seen[15:25]) < 0)
+    # The float32 clamp of log alpha holds alpha just under 1e-8.
+    assert env.alpha == math.exp(float(np.float32(math.log(ALPHA_BOUNDS[0])))) < ALPHA_BOUNDS[0]
+    path = env.save(tmp_path / "model.pt")
+    other = TrajectoryEntropyWrapper(periodic_env_cls(), seed=1, **kwargs)
+    other.load(path)
+    assert other.alpha == env.alpha
+    env.alpha = env.alpha
+    other.alpha = other.alpha
+    assert other.alpha == env.alpha
+    with pytest.raises(ValueError, match=r"under target_bits alpha must be in \[1e-08, 1\]"):
+        env.alpha = 2.0
+
+
+def test_a_starting_alpha_at_the_bounds_saves_and_loads(tmp_path, periodic_env_cls):
+    for alpha in ALPHA_BOUNDS:
+        env = TrajectoryEntropyWrapper(periodic_env_cls(), alpha=alpha, target_bits=0.0, seed=0)
+        path = env.save(tmp_path / f"{alpha}.pt")
+        other = TrajectoryEntropyWrapper(periodic_env_cls(), alpha=alpha, target_bits=0.0)
+        other.load(path)
+        assert other.alpha == env.alpha == pytest.approx(alpha, rel=1e-12)
+    with pytest.raises(ValueError, match="starting alpha must be in"):
+        TrajectoryEntropyWrapper(periodic_env_cls(), alpha=1.5, target_bits=0.0)
+
+
+def test_load_keeps_the_learning_rates_of_the_wrappers_config(tmp_path, periodic_env_cls):
+    kwargs = dict(alpha=1e-2, target_bits=-20.0, learning_starts=16, train_every=1, batch_size=16)
+    env = TrajectoryEntropyWrapper(
+        periodic_env_cls(), seed=0, learning_rate=1e-3, alpha_lr=0.05, **kwargs
+    )
+    _run(env, 60)
+    path = env.save(tmp_path / "model.pt")
+    other = TrajectoryEntropyWrapper(
+        periodic_env_cls(), seed=1, learning_rate=2e-4, alpha_lr=0.01, **kwargs
+    )
+    other.load(path)
+    trainer = other.trainer
+    assert [g["lr"] for g in trainer.optimizer.param_groups] == [2e-4]
+    assert [g["lr"] for g in trainer._alpha_optimizer.param_groups] == [0.01]
+    # The moments and step counts still come from the file.
+    saved, loaded = env.trainer.optimizer.state_dict(), trainer.optimizer.state_dict()
+    for s, t in zip(saved["state"].values(), loaded["state"].values(), strict=True):
+        torch.testing.assert_close(s["exp_avg"], t["exp_avg"])
+        assert float(s["step"]) == float(t["step"]) > 0
+    assert trainer._alpha_optimizer.state_dict()["state"][0]["step"] > 0

@@ -17,8 +17,10 @@ Each module is usable on its own and from the ``terl`` command (:mod:`terl_wrapp
 
 from terl_wrappers.analysis.comparison import (
     RunMetrics,
+    check_evaluations,
     compare,
     comparison_table,
+    restrict_to_common,
     run_metrics,
 )
 from terl_wrappers.analysis.compression import (
@@ -60,6 +62,7 @@ __all__ = [
     "PAPER_GRIDS",
     "RunInfo",
     "RunMetrics",
+    "check_evaluations",
     "compare",
     "comparison_table",
     "compressed_size",
@@ -80,6 +83,7 @@ __all__ = [
     "read_results",
     "record_video",
     "render_rollout",
+    "restrict_to_common",
     "run_metrics",
     "scores_table",
     "summarize_compression",

@@ -42,11 +42,12 @@ from terl_wrappers.analysis.runs import (
     TRAJECTORIES_FILE,
     RunInfo,
     find_runs,
+    read_trajectories,
     torch_threads,
 )
 from terl_wrappers.analysis.stats import CONFIDENCE, average_ci, mean_ci
 from terl_wrappers.envs import make_env
-from terl_wrappers.io import atomic_write_text, unreadable
+from terl_wrappers.io import atomic_write_text
 from terl_wrappers.rl.common import Policy, evaluate, load_policy
 from terl_wrappers.spaces import ActionNormalizer
 
@@ -196,21 +197,6 @@ class CompressionResult:
         )
 
 
-def _read_trajectories(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """States, actions and lengths of a run's ``eval_trajectories.npz``.
-
-    Raises:
-        UnreadableFileError: If the file is not such an archive (corrupt, truncated, foreign).
-    """
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            return data["states"], data["actions"], data["lengths"]
-    except MemoryError:
-        raise
-    except Exception as err:  # numpy and zipfile raise many kinds; each means the same here
-        raise unreadable(path, "evaluation trajectories", f"{type(err).__name__}: {err}") from None
-
-
 def _rollout(
     policy: Policy,
     meta: Mapping[str, Any],
@@ -271,7 +257,7 @@ def measure_compressibility(
     for run in found:
         try:
             if rollout_episodes is None:
-                states, actions, lengths = _read_trajectories(run.trajectories_path)
+                states, actions, lengths = read_trajectories(run.trajectories_path)
             else:
                 policy, meta = load_policy(run.policy_path)
         except Exception as err:  # whatever is wrong with the file, the run cannot be done

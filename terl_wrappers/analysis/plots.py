@@ -33,6 +33,7 @@ from terl_wrappers.analysis.runs import (
     method_label,
     order_methods,
     order_tasks,
+    read_trajectories,
     task_label,
 )
 from terl_wrappers.analysis.stats import CONFIDENCE, mean_ci
@@ -311,12 +312,13 @@ def plot_action_trajectories(
     colors = method_colors(methods)
     actions: dict[str, np.ndarray] = {}
     for method in methods:
-        with np.load(by_method[method].trajectories_path) as data:
-            lengths = np.asarray(data["lengths"], dtype=np.int64)
-            if not 0 <= episode < len(lengths):
-                raise ValueError(f"episode {episode} out of range: {len(lengths)} episodes")
-            start = int(lengths[:episode].sum())
-            actions[method] = data["actions"][start : start + lengths[episode]][:steps]
+        path = by_method[method].trajectories_path
+        _, recorded, lengths = read_trajectories(path)
+        lengths = np.asarray(lengths, dtype=np.int64).reshape(-1)
+        if not 0 <= episode < len(lengths):
+            raise ValueError(f"episode {episode} out of range: {path} has {len(lengths)} episodes")
+        start = int(lengths[:episode].sum())
+        actions[method] = recorded[start : start + lengths[episode]][:steps]
     action_dim = min(a.shape[1] for a in actions.values())
     dims = list(range(min(3, action_dim))) if dims is None else list(dims)
     if not dims or any(not 0 <= d < action_dim for d in dims):

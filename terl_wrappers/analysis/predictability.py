@@ -20,11 +20,13 @@ import functools
 import io
 import math
 import os
+import warnings
 from collections import defaultdict
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -35,6 +37,7 @@ from terl_wrappers.analysis.runs import (
     method_label,
     order_methods,
     order_tasks,
+    read_trajectories,
     task_label,
     torch_threads,
 )
@@ -46,7 +49,7 @@ from terl_wrappers.entropy_model import (
     trajectory_log_q,
 )
 from terl_wrappers.envs import make_env
-from terl_wrappers.io import UnreadableFileError, atomic_write_text, load_torch_file
+from terl_wrappers.io import atomic_write_text, load_torch_file, unreadable
 from terl_wrappers.spaces import ActionNormalizer
 
 #: The CSV's columns, in order.
@@ -117,41 +120,129 @@ class Episodes:
         return tuple(np.concatenate(p).astype(np.float32) for p in parts)
 
 
+class NonFiniteDataError(ValueError):
+    """A run's evaluation trajectories hold NaN or infinite numbers (the message says where)."""
+
+
 @functools.cache
-def _action_normalizer(env_id: str) -> ActionNormalizer:
-    """The action bounds of a task: one env made per task, not one per run."""
+def _task_spaces(env_id: str) -> tuple[int, ActionNormalizer]:
+    """A task's flat observation size and action bounds: one env made per task, not per run."""
     env = make_env(env_id)
     try:
-        return ActionNormalizer(env.action_space)
+        return gym.spaces.flatdim(env.observation_space), ActionNormalizer(env.action_space)
     finally:
         env.close()
 
 
+def _non_finite(name: str, values: np.ndarray, lengths: np.ndarray) -> str | None:
+    """Where ``values`` (one row per step) are NaN or infinite, in words; ``None`` if nowhere."""
+    bad = ~np.isfinite(values)
+    if not bad.any():
+        return None
+    steps = np.flatnonzero(bad.reshape(len(values), -1).any(axis=1))
+    first = int(steps[0])
+    episode = int(np.searchsorted(np.cumsum(lengths), first, side="right"))
+    nan, inf = int(np.isnan(values).sum()), int(np.isinf(values).sum())
+    return (
+        f"{name} hold {nan} NaN and {inf} infinite value(s) in {len(steps)} step(s), the first "
+        f"at step {first} (episode {episode})"
+    )
+
+
 def _read_episodes(run: RunInfo) -> Episodes:
+    """A run's evaluation episodes, checked against its task and for non-finite numbers.
+
+    Raises:
+        UnreadableFileError: If the file cannot be read or its arrays do not fit together.
+        NonFiniteDataError: If the states or actions hold NaN or infinite numbers.
+        ValueError: If the run's task is unknown, or the arrays' sizes are not its task's.
+    """
     path = run.trajectories_path
-    try:
-        with np.load(path) as data:
-            states, actions, lengths = data["states"], data["actions"], data["lengths"]
-    except (OSError, KeyError, ValueError) as err:
-        raise UnreadableFileError(f"{path}: not a readable trajectories file ({err})") from err
+    states, actions, lengths = read_trajectories(path)
+    lengths = np.asarray(lengths).reshape(-1)
+    if states.ndim != 2 or actions.ndim != 2 or not np.issubdtype(lengths.dtype, np.integer):
+        raise unreadable(
+            path,
+            "evaluation trajectories",
+            f"states {states.shape}, actions {actions.shape} and lengths {lengths.dtype} are not "
+            "(steps, obs_dim), (steps, action_dim) and integers, as training writes them",
+        )
+    if int(lengths.sum()) != len(states) or len(states) != len(actions) or (lengths < 0).any():
+        raise unreadable(
+            path,
+            "evaluation trajectories",
+            f"its episode lengths sum to {int(lengths.sum())}, but it holds {len(states)} states "
+            f"and {len(actions)} actions",
+        )
     if not run.env_id:
-        raise ValueError(f"{run.folder}: the run's task id is unknown (no summary.json)")
-    scaler = _action_normalizer(run.env_id)
+        raise ValueError(
+            f"{run.folder}: the run's task id is unknown (its summary.json, with env_id, is "
+            "missing): copy the summary.json that training wrote back into the folder"
+        )
+    obs_dim, scaler = _task_spaces(run.env_id)
+    action_dim = scaler.dim
+    if states.shape[1] != obs_dim or actions.shape[1] != action_dim:
+        raise ValueError(
+            f"evaluation trajectories {path} hold states of {states.shape[1]} and actions of "
+            f"{actions.shape[1]} numbers, but the run's task {run.env_id} has {obs_dim} and "
+            f"{action_dim}: the file is of another task, or the run's summary.json names the "
+            "wrong env_id; put the run's own eval_trajectories.npz there, or fix its env_id"
+        )
+    found = [_non_finite("states", states, lengths), _non_finite("actions", actions, lengths)]
+    problems = [text for text in found if text is not None]
+    if problems:
+        raise NonFiniteDataError(
+            f"evaluation trajectories {path}: {'; '.join(problems)} (the policy or the "
+            "simulation diverged, or the file was damaged), so no predictor can score them"
+        )
     normalized = np.stack([scaler.to_normalized(a) for a in actions]).astype(np.float32)
     return Episodes(states.astype(np.float32), normalized, lengths.astype(np.int64))
 
 
-def _own_model(run: RunInfo) -> TrajectoryEntropyModel | None:
-    """The run's learned entropy model, if its ``model.pt`` holds one (TERL runs)."""
-    if not run.policy_path.is_file():
+def _own_model(run: RunInfo, episodes: Episodes) -> TrajectoryEntropyModel | None:
+    """The run's learned entropy model, if its ``model.pt`` holds one (TERL runs).
+
+    Raises:
+        UnreadableFileError: If ``model.pt`` cannot be read.
+        ValueError: If it is not a policy file, or a TERL one whose entropy model is missing,
+            does not load, or does not fit the run's trajectories.
+    """
+    path = run.policy_path
+    if not path.is_file():
         return None
-    state = load_torch_file(run.policy_path, what="policy file")
-    encoder = state.get("encoder") if isinstance(state, dict) else None
-    extra = state.get("extra") or {}
+    state = load_torch_file(path, what="policy file")
+    if not isinstance(state, dict):
+        raise ValueError(
+            f"policy file {path} holds a {type(state).__name__}, not the dictionary the "
+            "training scripts write (save_policy): put the run's own model.pt there"
+        )
+    encoder = state.get("encoder")
     if not (isinstance(encoder, dict) and encoder.get("kind") == "terl"):
         return None
-    model = TrajectoryEntropyModel(EntropyModelConfig(**encoder["config"]))
-    model.load_state_dict(extra["entropy_model"])
+    extra = state.get("extra")
+    weights = extra.get("entropy_model") if isinstance(extra, dict) else None
+    if not isinstance(weights, dict):
+        raise ValueError(
+            f"policy file {path} is a TERL policy without its entropy model "
+            "(extra['entropy_model']), which the run's own bits need: put the model.pt that "
+            "sac_terl.py wrote for the run there (save_policy(..., extra={'entropy_model': "
+            "model.state_dict()}))"
+        )
+    try:
+        model = TrajectoryEntropyModel(EntropyModelConfig(**encoder["config"]))
+        model.load_state_dict(weights)
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+        raise ValueError(
+            f"policy file {path}: its entropy model does not load ({type(err).__name__}: "
+            f"{err}): put the model.pt that sac_terl.py wrote for the run there"
+        ) from None
+    sizes = (model.config.obs_dim, model.config.action_dim)
+    recorded = (episodes.states.shape[1], episodes.actions.shape[1])
+    if sizes != recorded:
+        raise ValueError(
+            f"policy file {path}: its entropy model reads states and actions of {sizes} numbers, "
+            f"but {run.trajectories_path} holds {recorded}: the two files are of different runs"
+        )
     return model.eval()
 
 
@@ -206,6 +297,7 @@ def measure_predictability(
     max_updates: int = 5_000,
     seed: int = 0,
     threads: int | None = 1,
+    on_bad_run: Callable[[RunInfo, Exception], None] | None = None,
 ) -> list[RunBits]:
     """Bits per step of every run's held-out evaluation actions, own and shared predictor.
 
@@ -213,43 +305,98 @@ def measure_predictability(
     seeds for every run); per task, trains one shared predictor on the first half of every run's
     episodes and scores the second half.
 
+    A run whose trajectories hold NaN or infinite numbers is left out before the shared
+    predictor is trained (one such run would make every run's bits NaN): with a warning naming
+    it and where its numbers are not finite, or through ``on_bad_run``.
+
     Args:
         runs: Run folders, or folders above them.
         epochs: Passes of each task's shared predictor over its pooled training transitions.
         max_updates: At most this many Adam steps per shared predictor.
         seed: Seeds the shared predictors.
         threads: Torch CPU threads while training (``None``: leave torch's setting).
+        on_bad_run: Called with a run that cannot be scored (its ``eval_trajectories.npz`` or
+            ``model.pt`` cannot be read or does not fit its task, it has fewer than 2 episodes,
+            or its numbers are not finite) and the error; that run is then left out and the
+            others are scored. ``None``: the error is raised, except for non-finite numbers,
+            which are warned about.
 
     Raises:
         FileNotFoundError: If no run with ``eval_trajectories.npz`` is found.
         UnreadableFileError: If a run's trajectories or policy file cannot be read.
-        ValueError: If a run has fewer than 2 evaluation episodes.
+        ValueError: If a run has fewer than 2 evaluation episodes, its files do not fit its
+            task, the runs of one task differ in their sizes, or no run is left to score.
     """
     infos = find_runs(runs, needs=TRAJECTORIES_FILE)
-    by_task: dict[str, list[RunInfo]] = defaultdict(list)
+    by_task: dict[str, list[_Scorable]] = defaultdict(list)
     for info in infos:
-        by_task[info.task].append(info)
+        try:
+            episodes = _read_episodes(info)
+            try:
+                train, held_out = episodes.split()
+            except ValueError as err:
+                raise ValueError(f"{info.trajectories_path}: {err}") from None
+            own = _own_model(info, episodes)
+        except ValueError as err:  # UnreadableFileError and NonFiniteDataError among them
+            if on_bad_run is not None:
+                on_bad_run(info, err)
+            elif isinstance(err, NonFiniteDataError):
+                warnings.warn(f"{info.run} left out: {err}", stacklevel=2)
+            else:
+                raise
+            continue
+        by_task[info.task].append(_Scorable(info, train, held_out, own))
+    if not by_task:
+        raise ValueError(
+            f"none of the {len(infos)} run(s) could be scored (each was reported above)"
+        )
     results: list[RunBits] = []
     with torch_threads(threads):
-        for task_runs in by_task.values():
-            halves = [_read_episodes(info).split() for info in task_runs]
+        for task, scorable in by_task.items():
+            _check_sizes(task, scorable)
             shared = train_shared_predictor(
-                [train for train, _ in halves], epochs=epochs, max_updates=max_updates, seed=seed
+                [s.train for s in scorable], epochs=epochs, max_updates=max_updates, seed=seed
             )
-            for info, (_, held_out) in zip(task_runs, halves, strict=True):
-                own = _own_model(info)
+            for s in scorable:
+                info = s.info
                 results.append(
                     RunBits(
                         run=info.run,
                         task=info.task,
                         method=info.method,
                         seed=info.seed,
-                        own_bits=float("nan") if own is None else _bits(own, held_out),
-                        shared_bits=_bits(shared, held_out),
-                        steps=int((held_out.lengths - 1).clip(min=0).sum()),
+                        own_bits=float("nan") if s.own is None else _bits(s.own, s.held_out),
+                        shared_bits=_bits(shared, s.held_out),
+                        steps=int((s.held_out.lengths - 1).clip(min=0).sum()),
                     )
                 )
     return results
+
+
+@dataclass(frozen=True)
+class _Scorable:
+    """A run read and checked: its training and held-out episodes, and its own predictor."""
+
+    info: RunInfo
+    train: Episodes
+    held_out: Episodes
+    own: TrajectoryEntropyModel | None
+
+
+def _check_sizes(task: str, scorable: Sequence[_Scorable]) -> None:
+    """Refuse to pool runs of one task whose states or actions differ in size."""
+    sizes: dict[tuple[int, int], list[RunInfo]] = defaultdict(list)
+    for s in scorable:
+        sizes[(s.train.states.shape[1], s.train.actions.shape[1])].append(s.info)
+    if len(sizes) > 1:
+        groups = "; ".join(
+            f"{obs} and {action} in {', '.join(f'{r.run} ({r.env_id})' for r in infos)}"
+            for (obs, action), infos in sizes.items()
+        )
+        raise ValueError(
+            f"the runs of {task} cannot share a predictor: their states and actions differ in "
+            f"size ({groups}); they were trained on different envs: analyse them separately"
+        )
 
 
 def write_predictability(results: Iterable[RunBits], path: str | os.PathLike[str]) -> Path:
@@ -265,8 +412,22 @@ def write_predictability(results: Iterable[RunBits], path: str | os.PathLike[str
 
 
 def read_predictability(path: str | os.PathLike[str]) -> list[RunBits]:
-    """Read a CSV written by :func:`write_predictability`."""
-    with open(path, newline="") as f:
+    """Read a CSV written by :func:`write_predictability`.
+
+    Raises:
+        FileNotFoundError: If the file does not exist.
+        ValueError: If its header is not :data:`COLUMNS` (another CSV, e.g. a robustness one).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"predictability results not found: {path} is not a file")
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        if tuple(reader.fieldnames or ()) != COLUMNS:
+            raise ValueError(
+                f"{path} is not a predictability CSV: its columns are {reader.fieldnames}, "
+                f"expected {list(COLUMNS)}; pass the CSV that terl predictability wrote"
+            )
         return [
             RunBits(
                 run=row["run"],
@@ -277,7 +438,7 @@ def read_predictability(path: str | os.PathLike[str]) -> list[RunBits]:
                 shared_bits=float(row["shared_bits"]),
                 steps=int(row["steps"]),
             )
-            for row in csv.DictReader(f)
+            for row in reader
         ]
 
 

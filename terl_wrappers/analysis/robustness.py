@@ -47,7 +47,14 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
-from terl_wrappers.analysis.runs import POLICY_FILE, RunInfo, find_runs, task_name, torch_threads
+from terl_wrappers.analysis.runs import (
+    POLICY_FILE,
+    RunInfo,
+    check_policy_fits,
+    find_runs,
+    task_name,
+    torch_threads,
+)
 from terl_wrappers.analysis.stats import CONFIDENCE, average_ci
 from terl_wrappers.envs import make_env
 from terl_wrappers.io import atomic_write_text
@@ -470,6 +477,9 @@ def _evaluate_run(
     env = make_env(task_id, record_statistics=False, **kwargs)
     scaler = ActionNormalizer(env.action_space)
     try:
+        check_policy_fits(
+            policy, env, policy_path=run.policy_path, env_id=task_id, trained_on=meta["env_id"]
+        )
         for perturbation, level in blocks:
             bar.set_postfix_str(f"{run.run} {perturbation}={level:g}", refresh=False)
             rows = []
@@ -505,6 +515,28 @@ def run_means(results: Sequence[EpisodeResult]) -> dict[tuple[str, str, str, str
         key = (r.task, r.method, r.run, r.perturbation, _level_key(r.level))
         groups[key].append(r.episode_return)
     return {key: float(np.mean(v)) for key, v in groups.items()}
+
+
+def block_of(result: EpisodeResult) -> tuple[str, float]:
+    """The ``(perturbation, level)`` block of a row, its level rounded as blocks are keyed."""
+    return result.perturbation, _level_key(result.level)
+
+
+def evaluated_blocks(
+    results: Sequence[EpisodeResult],
+) -> dict[str, dict[tuple[str, float], frozenset[int]]]:
+    """Per run, ``(perturbation, level)`` -> the episode numbers its rows hold.
+
+    What each run's means are over: runs evaluated alike have the same blocks, each with the
+    same episodes (episode ``i`` of every block is reset with the same seed).
+    """
+    episodes: dict[str, dict[tuple[str, float], set[int]]] = defaultdict(lambda: defaultdict(set))
+    for r in results:
+        episodes[r.run][block_of(r)].add(r.episode)
+    return {
+        run: {block: frozenset(e) for block, e in blocks.items()}
+        for run, blocks in episodes.items()
+    }
 
 
 def _baselines(

@@ -11,15 +11,18 @@ from __future__ import annotations
 import json
 import os
 import re
+import warnings
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
+import numpy as np
 import torch
 
-from terl_wrappers.io import UnreadableFileError, load_torch_file
+from terl_wrappers.io import UnreadableFileError, load_torch_file, unreadable
 
 #: File names inside a run folder.
 POLICY_FILE = "model.pt"
@@ -182,17 +185,27 @@ class RunInfo:
         )
 
 
-def _search(path: Path, pattern: str) -> list[Path]:
-    """Folders at or below ``path`` holding a file matching ``pattern``, sorted."""
-    if any(path.glob(pattern)):
-        return [path]
-    return sorted({p.parent for p in path.rglob(pattern) if p.is_file()})
+def _search(path: Path, pattern: str) -> tuple[bool, list[Path]]:
+    """Whether ``path`` itself holds a file matching ``pattern``, and the folders below it that
+    do, sorted."""
+    own = any(p.is_file() for p in path.glob(pattern))
+    below = sorted({p.parent for p in path.rglob(pattern) if p.is_file() and p.parent != path})
+    return own, below
+
+
+def _described(needs: str) -> str:
+    return "TensorBoard event files" if needs == "events" else f"a {needs}"
 
 
 def find_runs(
     paths: str | os.PathLike[str] | Sequence[str | os.PathLike[str]], *, needs: str
 ) -> list[RunInfo]:
     """The runs named by ``paths``: run folders, files in them, or folders above them.
+
+    A folder is searched recursively: it is a run if it holds the needed file itself, and
+    every folder below it that holds one is a run too. A folder that holds the file *and* run
+    folders below it (``--run-name .`` wrote a run into ``runs/`` itself, or a stray
+    ``model.pt`` lies there) gives all of them, with a warning naming the folder.
 
     Args:
         paths: One path or several.
@@ -201,7 +214,8 @@ def find_runs(
 
     Raises:
         FileNotFoundError: If a path does not exist, or holds no run with the needed file.
-        ValueError: If two runs have the same name (their folders' names must differ).
+        ValueError: If two runs have the same name (their folders' names must differ), or a
+            folder with run folders below it holds the needed file but is no run itself.
     """
     if isinstance(paths, str | os.PathLike):
         paths = [paths]
@@ -219,10 +233,28 @@ def find_runs(
             policy = path if is_policy and path.name != POLICY_FILE else None
             runs.append(RunInfo.from_folder(path.parent, policy=policy))
             continue
-        folders = _search(path, pattern)
-        if not folders:
+        own, below = _search(path, pattern)
+        if not own and not below:
             raise FileNotFoundError(f"no run folder with {needs} at or below {path}")
-        runs.extend(RunInfo.from_folder(folder) for folder in folders)
+        if own and below:
+            try:
+                itself = RunInfo.from_folder(path)
+            except ValueError as err:
+                raise ValueError(
+                    f"{path} holds {_described(needs)} of its own beside {len(below)} run "
+                    f"folder(s) below it, but is no run: {err}. Move the stray file out of "
+                    f"{path}, or name the run folders instead of {path}"
+                ) from None
+            warnings.warn(
+                f"{path} holds {_described(needs)} of its own and {len(below)} run folder(s) "
+                f"below it: analysing all {len(below) + 1}, {path} itself as the run "
+                f"{itself.run!r}. If that file is stray, move it out of {path}",
+                stacklevel=2,
+            )
+            runs.append(itself)
+        elif own:
+            runs.append(RunInfo.from_folder(path))
+        runs.extend(RunInfo.from_folder(folder) for folder in below)
     names = [r.run for r in runs]
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
@@ -231,6 +263,79 @@ def find_runs(
             "among the runs analysed together"
         )
     return runs
+
+
+def read_trajectories(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """States, actions and episode lengths of a run's ``eval_trajectories.npz``.
+
+    Read without pickles (``allow_pickle=False``): an archive holding Python objects is refused.
+
+    Raises:
+        FileNotFoundError: If the file does not exist.
+        UnreadableFileError: If it is not such an archive (empty, truncated, corrupt, foreign,
+            or without ``states``, ``actions`` and ``lengths``); the message names the file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"evaluation trajectories not found: {path} is not a file")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return data["states"], data["actions"], data["lengths"]
+    except MemoryError:
+        raise
+    except Exception as err:  # numpy and zipfile raise many kinds; each means the same here
+        raise unreadable(path, "evaluation trajectories", f"{type(err).__name__}: {err}") from None
+
+
+def observation_size(policy: torch.nn.Module) -> int | None:
+    """The size of the flat observation a :class:`~terl_wrappers.rl.Policy` takes.
+
+    That is the input of its encoder's first linear layer, or of its actor's without an
+    encoder; ``None`` if it has no linear layer.
+    """
+    encoder = getattr(policy, "encoder", None)
+    first = encoder if encoder is not None and not isinstance(encoder, torch.nn.Identity) else None
+    for module in (first or getattr(policy, "actor", policy)).modules():
+        if isinstance(module, torch.nn.Linear):
+            return int(module.in_features)
+    return None
+
+
+def check_policy_fits(
+    policy: torch.nn.Module,
+    env: gym.Env[Any, Any],
+    *,
+    policy_path: str | os.PathLike[str],
+    env_id: str,
+    trained_on: str,
+) -> None:
+    """Refuse to run a policy on an env whose observation or action size is not its own.
+
+    Args:
+        policy: The policy (:func:`~terl_wrappers.rl.load_policy`).
+        env: The env it is to act in (as :func:`~terl_wrappers.make_env` makes it).
+        policy_path: Its file, for the message.
+        env_id: The env's id, for the message.
+        trained_on: The task the policy was trained on, for the message.
+
+    Raises:
+        ValueError: If the sizes differ, naming the file, both tasks and the sizes.
+    """
+    wants_obs = observation_size(policy)
+    wants_action = getattr(getattr(policy, "actor", None), "config", {}).get("action_dim")
+    has_obs = gym.spaces.flatdim(env.observation_space)
+    has_action = gym.spaces.flatdim(env.action_space)
+    differ = []
+    if wants_obs is not None and wants_obs != has_obs:
+        differ.append(f"observations of {wants_obs} numbers, {env_id} gives {has_obs}")
+    if wants_action is not None and wants_action != has_action:
+        differ.append(f"actions of {wants_action} numbers, {env_id} takes {has_action}")
+    if differ:
+        raise ValueError(
+            f"policy file {policy_path} (trained on {trained_on}) does not fit {env_id}: it "
+            f"uses {' and '.join(differ)}. Run it on its own task (leave out --env-id / env_id), "
+            "or on a task with the same observation and action sizes"
+        )
 
 
 @contextmanager

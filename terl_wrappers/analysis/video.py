@@ -23,6 +23,7 @@ from matplotlib.figure import Figure
 from terl_wrappers.analysis.runs import (
     POLICY_FILE,
     RunInfo,
+    check_policy_fits,
     find_runs,
     method_label,
     order_methods,
@@ -115,7 +116,9 @@ def render_rollout(
 
     Raises:
         FileNotFoundError: If the policy file does not exist.
-        ValueError: If a count is not positive, or no frame was rendered (episode too short).
+        ValueError: If a count is not positive, the policy's observation or action size is not
+            the env's (``env_id`` of another task), or no frame was rendered (episode too
+            short).
     """
     _check_positive(steps=steps, width=width, height=height)
     if every is not None:
@@ -126,8 +129,12 @@ def render_rollout(
         raise ValueError(f"start must be >= 0, got {start}")
     run = policy if isinstance(policy, RunInfo) else find_runs(policy, needs=POLICY_FILE)[0]
     net, meta = load_policy(run.policy_path)
-    env = _render_env(env_id or meta["env_id"], width, height, camera_id)
+    task_id = env_id or meta["env_id"]
+    env = _render_env(task_id, width, height, camera_id)
     try:
+        check_policy_fits(
+            net, env, policy_path=run.policy_path, env_id=task_id, trained_on=meta["env_id"]
+        )
         dt = float(getattr(env.unwrapped, "dt", 0.0)) or 1.0 / env.metadata.get("render_fps", 30)
         if every is None:
             every = max(1, round(1.0 / dt / TARGET_FPS))

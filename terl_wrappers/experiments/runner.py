@@ -8,7 +8,8 @@
   only logs of steps that a restart repeats).
 
 Before any job starts, each script's own parser reads the flags of its runs
-(:meth:`~terl_wrappers.experiments.spec.SweepSpec.check_flags`). A job that fails is started
+(:meth:`~terl_wrappers.experiments.spec.SweepSpec.check_flags`, which imports the scripts; the
+dry run, :func:`plan_text`, imports none). A job that fails is started
 again (resuming from its last checkpoint) until it has failed ``max_attempts`` times; a usage
 error (exit status 2: a flag the script does not know, from a script that could not be checked
 before) is not retried, and neither is a run whose resumed attempt failed on a checkpoint that
@@ -174,8 +175,20 @@ def run_job_plan(spec: SweepSpec, run: RunSpec, scripts_dir: Path) -> JobPlan:
     return JobPlan(job(False), lambda: (folder / SUMMARY).is_file(), prepare, hopeless=hopeless)
 
 
+#: The first lines of :func:`plan_text`: what a dry run has not checked.
+DRY_RUN_NOTE = (
+    "# dry run: no script was imported or run, so the scripts' own parsers have not read these\n"
+    "# flags (terl sweep run has them read before any run starts, which imports the scripts)"
+)
+
+
 def plan_text(spec: SweepSpec, scripts_dir: str | Path | None = None) -> str:
     """Each run's command and whether it starts, resumes or is skipped (``--dry-run``).
+
+    Runs nothing of the scripts, not even their imports (a sweep file's ``scripts_dir`` may be
+    anyone's code): it checks the sweep file and that the scripts exist, not whether their
+    parsers accept the flags (:meth:`~terl_wrappers.experiments.spec.SweepSpec.check_flags`,
+    which :func:`run_sweep` calls). The text starts with :data:`DRY_RUN_NOTE`, which says so.
 
     Args:
         spec: The sweep.
@@ -183,12 +196,11 @@ def plan_text(spec: SweepSpec, scripts_dir: str | Path | None = None) -> str:
 
     Raises:
         FileNotFoundError: If the scripts folder, or a method's script, is missing.
-        ValueError: If a script refuses the flags of some runs.
     """
     folder = find_scripts_dir(scripts_dir if scripts_dir is not None else spec.scripts_dir)
     plans = [(run, run_job_plan(spec, run, folder)) for run in spec.runs()]
-    spec.check_flags(folder)
-    lines = []
+    spec.check_scripts(folder)
+    lines = [DRY_RUN_NOTE]
     for run, plan in plans:
         done = plan.is_done()
         resumes = not done and (spec.runs_dir / run.name / CHECKPOINT).is_file()

@@ -38,19 +38,31 @@ A sweep file is TOML (read with the standard library's :mod:`tomllib`)::
 Flag values become command-line tokens: ``true`` -> ``--flag``, ``false`` -> ``--no-flag``,
 lists -> several values. A flag's name may be written with dashes or underscores, but only once
 per table (``total_timesteps`` and ``total-timesteps`` together are refused). Seeds are >= 0.
-The sweep sets ``--env-id``, ``--seed``, ``--output-dir``, ``--run-name`` and ``--resume``
-itself, and ``--torch-threads`` (to ``resources.cpus``) unless ``[args]`` sets it.
+The sweep sets ``--env-id``, ``--seed``, ``--output-dir``, ``--run-name``, ``--resume`` and
+``--no-progress`` itself (a table that sets one of them, or its ``--no-`` form, is refused), and
+``--torch-threads`` (to ``resources.cpus``) unless ``[args]`` sets it.
+
+A value becomes tokens that are only ever values, so that no table can add flags of its own
+(``name = ["x", "--output-dir", "/elsewhere"]`` would otherwise move a run out of the sweep's
+folder): a flag's name is letters, digits, ``-``, ``_`` and ``.`` (no ``=``), a string value
+(or a list's string) may not start with ``-`` (numbers may be negative), and
+:meth:`SweepSpec.check_flags` refuses a list for a flag whose field in the script's ``Args``
+takes one value.
 
 Whether a script accepts its runs' flags is the script's parser's to say: before a sweep runs,
 :meth:`SweepSpec.check_flags` has tyro read every run's command line with the script's own
 ``Args`` (scripts laid out as ``cleanrl_scripts/`` are), so that an unknown flag, a value of the
-wrong type or a choice the script does not offer is refused before any run starts.
+wrong type or a choice the script does not offer is refused before any run starts. That imports
+the scripts (runs their code); :meth:`SweepSpec.check_scripts` only checks that they exist, and
+is what ``terl sweep run --dry-run`` does.
 """
 
 from __future__ import annotations
 
 import ast
+import collections.abc
 import contextlib
+import dataclasses
 import importlib.util
 import io
 import math
@@ -58,6 +70,8 @@ import os
 import re
 import sys
 import tomllib
+import types
+import typing
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -67,8 +81,11 @@ from terl_wrappers.analysis.robustness import PAPER_EPISODES, resolve_perturbati
 from terl_wrappers.analysis.runs import task_name
 from terl_wrappers.experiments.backends import readable_error
 
-#: Flags the sweep sets for every run; a sweep file may not set them.
-RESERVED_FLAGS: frozenset[str] = frozenset({"env-id", "seed", "output-dir", "run-name", "resume"})
+#: Flags the sweep sets for every run (:meth:`RunSpec.flags`); a sweep file may not set them,
+#: nor their ``no-`` forms.
+RESERVED_FLAGS: frozenset[str] = frozenset(
+    {"env-id", "seed", "output-dir", "run-name", "resume", "progress"}
+)
 #: The folders and files of a sweep's output directory.
 RUNS_DIR = "runs"
 LOGS_DIR = "logs"
@@ -76,6 +93,8 @@ REPORT_DIR = "report"
 STATE_FILE = "sweep_state.json"
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+# A flag's name as tyro spells its fields (dots: nested dataclasses); no "=", no spaces.
+_FLAG = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 _METHOD = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _TOP_KEYS = {
     "name",
@@ -156,6 +175,33 @@ def flag_name(key: str) -> str:
     return key.removeprefix("--").replace("_", "-")
 
 
+def _token_problem(name: str, value: Any) -> str | None:
+    """Why ``--name value`` would not be one flag and its values only, or ``None``.
+
+    A name with ``=`` or a value that starts with ``-`` would be read as a flag of its own:
+    one that comes after the sweep's ``--output-dir`` and ``--run-name``, so wins over them.
+    """
+    if not _FLAG.match(name):
+        return (
+            f"{name!r} is not a flag's name: write it as in the script's --help, with letters, "
+            "digits, '-', '_' or '.'"
+        )
+    if isinstance(value, Mapping):
+        return f"--{name} = {value!r}: a flag's value cannot be a table"
+    values = value if isinstance(value, list | tuple) else [value]
+    for item in values:
+        if isinstance(item, Mapping | list | tuple):
+            return f"--{name} = {value!r}: a list's items must be strings, numbers or booleans"
+        if isinstance(item, float) and not math.isfinite(item):
+            return f"--{name} = {value}: values must be finite"
+        if isinstance(item, str) and item.startswith("-"):
+            return (
+                f"--{name} = {value!r}: the value {item!r} starts with '-', so the script "
+                "would read it as a flag; give each flag its own key in the table"
+            )
+    return None
+
+
 def _flags(table: Any, where: str) -> dict[str, Any]:
     if not isinstance(table, Mapping):
         raise ValueError(f"{where} must be a table of flag = value, got {table!r}")
@@ -168,12 +214,13 @@ def _flags(table: Any, where: str) -> dict[str, Any]:
                 f"{where}: --{name} is given twice, as {spelled[name]!r} and {key!r}; keep one"
             )
         spelled[name] = key
-        if name in RESERVED_FLAGS:
-            raise ValueError(f"{where}: --{name} is set by the sweep for every run")
-        if isinstance(value, Mapping):
-            raise ValueError(f"{where}: --{name} = {value!r}: a flag's value cannot be a table")
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ValueError(f"{where}: --{name} = {value}: values must be finite")
+        owner = name.removeprefix("no-")  # --no-resume would undo the sweep's --resume
+        if owner in RESERVED_FLAGS:
+            what = f"--{name}" if name == owner else f"--{name} (of --{owner})"
+            raise ValueError(f"{where}: {what} is set by the sweep for every run; remove it")
+        problem = _token_problem(name, value)
+        if problem is not None:
+            raise ValueError(f"{where}: {problem}")
         flags[name] = value
     return flags
 
@@ -191,7 +238,14 @@ def flag_tokens(name: str, value: Any) -> list[str]:
         (['--alpha', '1e-05'], ['--resume'])
         >>> flag_tokens("progress", False), flag_tokens("dims", [0, 1])
         (['--no-progress'], ['--dims', '0', '1'])
+
+    Raises:
+        ValueError: If the tokens would hold more than this flag (a value that starts with
+            ``-``, a name with ``=``), or the value is a table.
     """
+    problem = _token_problem(name, value)
+    if problem is not None:
+        raise ValueError(problem)
     if isinstance(value, bool):
         return [f"--{name}" if value else f"--no-{name}"]
     if isinstance(value, list | tuple):
@@ -406,14 +460,32 @@ class SweepSpec:
                     runs.append(RunSpec(method, env_id, seed, args, script))
         return runs
 
+    def check_scripts(self, scripts_dir: Path) -> None:
+        """Check that every method's script is in ``scripts_dir``, without running any of them.
+
+        Raises:
+            FileNotFoundError: If a method's script is missing.
+        """
+        for script in dict.fromkeys(run.script_name for run in self.runs()):
+            path = scripts_dir / f"{script}.py"
+            if not path.is_file():
+                raise FileNotFoundError(
+                    f"no script {path} (methods are the file names in {scripts_dir}, or "
+                    "[variants] of them)"
+                )
+
     def check_flags(self, scripts_dir: Path) -> None:
         """Have each script's own parser read the command lines of its runs, as it will.
 
         A script whose flags are a class ``Args`` that it reads with ``tyro.cli(Args)`` under
         ``if __name__ == "__main__":`` (``cleanrl_scripts/``, ``examples/sb3_study.py``) is
-        imported, and tyro parses each distinct command line of its runs with that class.
-        Other scripts read their flags when their runs start (a usage error fails a run at
-        once, without retries).
+        imported, and tyro parses each distinct command line of its runs with that class;
+        a list given to a field that takes one value is refused first. Other scripts read
+        their flags when their runs start (a usage error fails a run at once, without
+        retries).
+
+        Importing a script runs its top-level code: only check the flags of scripts you would
+        run. :meth:`check_scripts` runs none of them.
 
         Args:
             scripts_dir: The folder of the methods' scripts.
@@ -423,6 +495,7 @@ class SweepSpec:
             ValueError: If a script refuses the flags of some runs (tyro's message, the runs),
                 or a script that would check them cannot be imported.
         """
+        self.check_scripts(scripts_dir)
         groups: dict[str, dict[tuple[str, ...], list[RunSpec]]] = {}
         for run in self.runs():
             flags = tuple(run.arg_tokens(self.cpus))
@@ -430,21 +503,27 @@ class SweepSpec:
         problems = []
         for script, by_flags in groups.items():
             path = scripts_dir / f"{script}.py"
-            if not path.is_file():
-                raise FileNotFoundError(
-                    f"no script {path} (methods are the file names in {scripts_dir}, or "
-                    "[variants] of them)"
-                )
             with _script_args(path) as args_class:
                 if args_class is None:
                     continue
+                single = _single_value_fields(args_class)
                 for runs in by_flags.values():
+                    names = ", ".join(run.name for run in runs[:3])
+                    more = f" and {len(runs) - 3} more" if len(runs) > 3 else ""
+                    # Said before tyro parses: its message would name a stray token, not the list.
+                    lists = [
+                        f"  --{name} = {value!r}: the field takes one value; give it one"
+                        for name, value in runs[0].args.items()
+                        if isinstance(value, list | tuple) and flag_name(name) in single
+                    ]
+                    if lists:
+                        indented = "\n".join(lists)
+                        problems.append(f"{path} refuses the flags of {names}{more}:\n{indented}")
+                        continue
                     command = runs[0].flags(self.runs_dir, resume=True, threads=self.cpus)
                     error = _tyro_refusal(args_class, command, prog=path.name)
                     if error is None:
                         continue
-                    names = ", ".join(run.name for run in runs[:3])
-                    more = f" and {len(runs) - 3} more" if len(runs) > 3 else ""
                     *hints, message = error.splitlines()  # tyro's message, then its hints
                     indented = "\n".join(f"  {line}" for line in (message, *hints))
                     problems.append(f"{path} refuses the flags of {names}{more}:\n{indented}")
@@ -466,6 +545,34 @@ def _reads_args_with_tyro(tree: ast.Module) -> bool:
         )
         for node in tree.body
     )
+
+
+def _is_sequence(annotation: Any) -> bool:
+    """Whether a field of this type takes several values on the command line (tyro)."""
+    origin = typing.get_origin(annotation)
+    if origin is typing.Annotated:
+        return _is_sequence(typing.get_args(annotation)[0])
+    if origin is typing.Union or origin is types.UnionType:  # e.g. tuple[int, ...] | None
+        return any(_is_sequence(arg) for arg in typing.get_args(annotation))
+    kind = origin if origin is not None else annotation
+    if not isinstance(kind, type) or issubclass(kind, str | bytes):
+        return False
+    return issubclass(kind, collections.abc.Collection)
+
+
+def _single_value_fields(args_class: type) -> set[str]:
+    """The flags (dashed names) of ``args_class``'s fields that take one value each."""
+    if not dataclasses.is_dataclass(args_class):
+        return set()
+    try:
+        hints = typing.get_type_hints(args_class, include_extras=True)
+    except Exception:  # an annotation that does not resolve: tyro's own parse will say so
+        return set()
+    return {
+        flag_name(f.name)
+        for f in dataclasses.fields(args_class)
+        if f.name in hints and not _is_sequence(hints[f.name])
+    }
 
 
 @contextlib.contextmanager
@@ -622,7 +729,8 @@ def parse_sweep(data: Mapping[str, Any], source: Path | None = None) -> SweepSpe
 
     Raises:
         ValueError: For a missing or unknown key, a bad value, a flag the sweep sets itself,
-            or two runs with the same folder name.
+            a value that would be read as a flag (it starts with ``-``), or two runs with the
+            same folder name.
     """
     where = str(source) if source is not None else "sweep"
     _check_keys(data, _TOP_KEYS, where)
@@ -637,6 +745,9 @@ def parse_sweep(data: Mapping[str, Any], source: Path | None = None) -> SweepSpe
     if bad:
         raise ValueError(f"methods {bad}: a method is a script's file name without .py")
     tasks = _strings(data["tasks"], "tasks")
+    flag_like = [t for t in tasks if t.startswith("-")]
+    if flag_like:  # each is --env-id's value: the script would read it as a flag
+        raise ValueError(f"tasks {flag_like}: a task id cannot start with '-'")
     short = [task_name(t) for t in tasks]
     clashes = sorted({s for s in short if short.count(s) > 1})
     if clashes:

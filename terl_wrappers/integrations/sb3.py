@@ -73,6 +73,10 @@ class TerlVecEnvWrapper(SharedModelControls, VecEnvWrapper):
     Attributes:
         config: The settings it was built with (its ``alpha`` is the starting value).
         trainer: The shared :class:`~terl_wrappers.OnlineEntropyTrainer`.
+        last_episode_starts: For the last step, which sub-environments it began an episode in
+            (scored with the zero previous action); ``None`` before the first step.
+            :class:`TerlReplayBuffer` reads it, since a ``reset()`` (SB3 calls one at the start
+            of ``learn()``) starts episodes that no ``done`` announced.
     """
 
     def __init__(self, venv: VecEnv, config: TerlConfig | None = None, **settings: Any) -> None:
@@ -83,6 +87,7 @@ class TerlVecEnvWrapper(SharedModelControls, VecEnvWrapper):
         )
         self._core = BatchedTrajectoryEntropy(self.trainer, flattener, normalizer, venv.num_envs)
         self._actions: np.ndarray | None = None
+        self.last_episode_starts: np.ndarray | None = None
 
     def reset(self) -> VecEnvObs:
         """Reset all sub-environments and start new action histories."""
@@ -109,6 +114,7 @@ class TerlVecEnvWrapper(SharedModelControls, VecEnvWrapper):
             for i in done_rows:
                 next_flat[i] = core.flatten(infos[i]["terminal_observation"])
         raw = np.asarray(rewards, dtype=np.float64)
+        self.last_episode_starts = core.at_episode_start
         scores = core.step(core.normalize.batch(self._actions), next_flat, raw)
         stats = core.episode_stats() if done_rows.size else None
         for i, info in enumerate(infos):
@@ -145,7 +151,9 @@ class TerlReplayBuffer(ReplayBuffer):
     """An SB3 replay buffer whose sampled rewards are ``r + alpha * log q`` of the current model.
 
     It stores the raw reward (``info["terl_raw_reward"]``), the previous action and whether the
-    step began an episode, and recomputes the bonus of every sampled batch with
+    step began an episode (as the attached wrapper scored it, so also after the ``reset()`` with
+    which SB3 starts a later ``learn()`` or one on a loaded buffer), and recomputes the bonus of
+    every sampled batch with
     :meth:`TerlVecEnvWrapper.relabel_bonus` (the paper recomputes ``r*`` at update time). Use it
     with ``replay_buffer_class=TerlReplayBuffer`` and pass :class:`TerlCallback` to ``learn()``,
     which connects the buffer to the env's :class:`TerlVecEnvWrapper` (or call :meth:`attach`).
@@ -168,8 +176,8 @@ class TerlReplayBuffer(ReplayBuffer):
 
     Attributes:
         raw_rewards: The inner env's rewards (``info["terl_raw_reward"]``), per slot and env.
-        prev_actions: The sub-env's action stored before each one (meaningless where
-            ``episode_starts`` is set: the predictor then reads a zero action).
+        prev_actions: The sub-env's action stored before each one; zero where
+            ``episode_starts`` is set (the predictor then reads the zero start action).
         episode_starts: Whether each stored transition is the first of its episode.
         terl: The attached TERL vector env wrapper, or ``None`` before :meth:`attach`.
     """
@@ -223,9 +231,14 @@ class TerlReplayBuffer(ReplayBuffer):
                 f"TerlReplayBuffer needs info[{INFO_RAW_REWARD!r}]: collect with a TERL-wrapped "
                 "env (TerlVecEnvWrapper)"
             ) from err
+        starting = self._starting
+        if self.terl is not None and self.terl.last_episode_starts is not None:
+            # The wrapper knows the episodes a reset() began without a done (a new learn()).
+            starting = self.terl.last_episode_starts
         self.raw_rewards[self.pos] = raw
         self.prev_actions[self.pos] = self._last_action
-        self.episode_starts[self.pos] = self._starting
+        self.prev_actions[self.pos][starting] = 0.0
+        self.episode_starts[self.pos] = starting
         self._last_action = np.asarray(action).reshape(self.n_envs, self.action_dim).copy()
         self._starting = np.asarray(done, dtype=bool).copy()
         super().add(obs, next_obs, action, reward, done, infos)

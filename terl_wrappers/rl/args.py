@@ -9,6 +9,28 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 
+def check_run_name(run_name: str | None) -> None:
+    """Refuse a ``--run-name`` that is not one folder name inside ``--output-dir``.
+
+    ``None`` is the script's default name. Anything with a path separator (``../x``, ``/abs``,
+    ``a/b``), ``.``, ``..`` or an empty name would put the run's files elsewhere than
+    ``output_dir/run_name/`` (or in ``output_dir`` itself), where a sweep and the analysis
+    tools neither look nor expect to write.
+
+    Raises:
+        ValueError: If ``run_name`` is not such a name.
+    """
+    if run_name is None:
+        return
+    separator = any(sep in run_name for sep in ("/", "\\", "\0"))  # "\\": Windows' too
+    if not run_name.strip() or run_name in (".", "..") or separator:
+        raise ValueError(
+            f"--run-name {run_name!r}: a run's name is one folder name inside --output-dir, "
+            "without '/' or '\\' and not empty, '.' or '..'; put the folder's parents into "
+            "--output-dir instead (e.g. --output-dir runs/mine --run-name walker-1)"
+        )
+
+
 @dataclass
 class SACArgs:
     """SAC as the TERL paper configures it (its hyperparameter table); the run's plumbing."""
@@ -65,7 +87,7 @@ class SACArgs:
     output_dir: str = "runs"
     """folder that holds one subfolder per run"""
     run_name: str | None = None
-    """name of the run's folder; default: <task>__<script>__seed<seed>"""
+    """the run's folder in output_dir (one name, no '/'); default: <task>__<script>__seed<seed>"""
     device: str = "cpu"
     """torch device: cpu, cuda, cuda:1, ... (auto picks cuda when available)"""
     torch_threads: int = 0
@@ -79,8 +101,10 @@ class SACArgs:
     capture_video_every: int = 50
     """with --capture-video, record training episodes 0, N, 2N, ... (N = this)"""
     track: bool = False
-    """sync the TensorBoard scalars and these arguments to Weights & Biases (the track extra;
-    WANDB_MODE=offline keeps the run on disk, in the run folder's wandb/)"""
+    """send the TensorBoard scalars and these arguments to Weights & Biases (the track extra):
+    each step's scalars once a checkpoint at or after it is written, the rest at the end, so
+    that after kills and --resume W&B holds each TensorBoard (tag, step) once, with its value;
+    WANDB_MODE=offline keeps the run on disk, in wandb/ beside the run folders"""
     wandb_project_name: str = "terl-wrappers"
     """Weights & Biases project of --track"""
     wandb_entity: str | None = None
@@ -112,7 +136,8 @@ class SACArgs:
         """Raise ValueError for settings that cannot work.
 
         Raises:
-            ValueError: For a setting out of its range.
+            ValueError: For a setting out of its range, or a ``--run-name`` that is not one
+                folder name (see :func:`check_run_name`).
             ModuleNotFoundError: For ``--track`` without Weights & Biases installed.
         """
         positive = (
@@ -145,6 +170,7 @@ class SACArgs:
             raise ValueError("--tau must be in (0, 1]")
         if self.max_episode_steps is not None and self.max_episode_steps < 1:
             raise ValueError("--max-episode-steps must be positive")
+        check_run_name(self.run_name)
         # Found before the run starts, not after minutes of set-up.
         if self.track and importlib.util.find_spec("wandb") is None:
             raise ModuleNotFoundError(

@@ -194,17 +194,26 @@ def load_policy(path: str | os.PathLike[str]) -> tuple[Policy, dict[str, Any]]:
     """
     state = load_torch_file(path, what="policy file")
     if not isinstance(state, dict) or state.get("format") != POLICY_FORMAT:
-        raise ValueError(f"{path} is not a terl-wrappers policy file (model.pt)")
+        holds = "" if isinstance(state, dict) else f": it holds a {type(state).__name__}"
+        raise ValueError(
+            f"{path} is not a terl-wrappers policy file (model.pt){holds}; pass the model.pt "
+            "that a training script wrote (save_policy)"
+        )
     _check_version(path, state.get("version"), "policy file", POLICY_VERSION)
-    actor = SquashedGaussianActor(**state["actor_config"])
-    actor.load_state_dict(state["actor"])
-    encoder = None
-    if state["encoder"] is not None:
-        encoder = build_encoder(state["encoder"])
-        encoder.load_state_dict(state["encoder_state"])
-    policy = Policy(actor, encoder).eval()
-    meta = {k: state[k] for k in ("algorithm", "env_id", "extra")}
-    return policy, meta
+    try:
+        actor = SquashedGaussianActor(**state["actor_config"])
+        actor.load_state_dict(state["actor"])
+        encoder = None
+        if state["encoder"] is not None:
+            encoder = build_encoder(state["encoder"])
+            encoder.load_state_dict(state["encoder_state"])
+        meta = {k: state[k] for k in ("algorithm", "env_id", "extra")}
+    except (KeyError, TypeError, RuntimeError) as err:  # a damaged or hand-made file
+        raise ValueError(
+            f"policy file {path} is incomplete or damaged ({type(err).__name__}: {err}): "
+            "pass the model.pt that a training script wrote (save_policy), or train the run again"
+        ) from None
+    return Policy(actor, encoder).eval(), meta
 
 
 @dataclass

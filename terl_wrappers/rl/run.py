@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import dataclasses
 import fcntl
-import secrets
 import time
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -19,7 +19,7 @@ import torch
 from tqdm import tqdm
 
 from terl_wrappers.envs import make_env
-from terl_wrappers.rl.args import SACArgs
+from terl_wrappers.rl.args import SACArgs, check_run_name
 from terl_wrappers.rl.common import (
     EvalResult,
     Policy,
@@ -29,6 +29,7 @@ from terl_wrappers.rl.common import (
     write_summary,
 )
 from terl_wrappers.rl.replay import ReplayBuffer
+from terl_wrappers.rl.tracking import Tracking
 from terl_wrappers.spaces import ActionNormalizer
 
 EVAL_SEED = 10**6
@@ -58,6 +59,7 @@ class RunFolder:
             not set.
         FileNotFoundError: If ``resume`` is set and the folder holds no run.
         RuntimeError: If another process holds the folder's lock.
+        ValueError: If ``args.run_name`` is not one folder name (:func:`check_run_name`).
 
     Attributes:
         path: The run's folder.
@@ -67,15 +69,19 @@ class RunFolder:
         model: ``path / "model.pt"``.
         trajectories: ``path / "eval_trajectories.npz"``.
         summary: ``path / "summary.json"``.
+        checkpoint_listeners: Called with the step of each checkpoint :class:`RunCheckpoint`
+            writes, once it is written (:class:`RunLogger` hands ``--track``'s rows to W&B so).
     """
 
     def __init__(self, args: SACArgs, script: str) -> None:
+        check_run_name(args.run_name)  # also when a caller skipped args.validate()
         self.path = Path(args.output_dir) / (args.run_name or args.default_run_name(script))
         self.script = script
         self.checkpoint = self.path / "checkpoint.pt"
         self.model = self.path / "model.pt"
         self.trajectories = self.path / "eval_trajectories.npz"
         self.summary = self.path / "summary.json"
+        self.checkpoint_listeners: list[Callable[[int], None]] = []
         no_checkpoint = (
             f"--resume: no checkpoint at {self.checkpoint}; run without --resume to start"
         )
@@ -223,8 +229,9 @@ class RunCheckpoint:
         self.np_rng = np_rng
 
     def save(self, step: int, episode: int) -> Path:
-        """Write the checkpoint of ``step`` env steps, before training episode ``episode``."""
-        return save_checkpoint(
+        """Write the checkpoint of ``step`` env steps, before training episode ``episode``;
+        then call the folder's ``checkpoint_listeners``."""
+        path = save_checkpoint(
             self.folder.checkpoint,
             step=step,
             episode=episode,
@@ -234,6 +241,9 @@ class RunCheckpoint:
             np_rng=self.np_rng,
             script=self.folder.script,
         )
+        for listener in self.folder.checkpoint_listeners:
+            listener(step)
+        return path
 
     def load(self) -> tuple[int, int]:
         """Restore the state; return ``(step, episode)`` to continue from.
@@ -257,7 +267,9 @@ class RunLogger:
     """TensorBoard scalars, the progress bar and steps per second.
 
     On resume, events from the interrupted run past the checkpoint's step are purged, so the
-    logs read as one uninterrupted run.
+    logs read as one uninterrupted run. Under ``--track`` the same scalars go to Weights &
+    Biases, each step's at the first checkpoint at or after it (:class:`Tracking`): W&B's history
+    then matches TensorBoard's after any kill and resume.
 
     Attributes:
         writer: The TensorBoard ``SummaryWriter`` of the run's folder.
@@ -271,11 +283,14 @@ class RunLogger:
         # Imported here: TensorBoard takes about 0.4 s that a script's --help does not need.
         from torch.utils.tensorboard import SummaryWriter
 
-        # Before the SummaryWriter: Weights & Biases syncs the writers created after it starts.
-        self.tracking = start_tracking(folder, args) if args.track else None
+        # Before the SummaryWriter: a resumed run's W&B rows come from the events kept so far.
+        self._track = Tracking(folder, args, start_step) if args.track else None
+        self.tracking = self._track.run if self._track is not None else None
         self.writer = SummaryWriter(
             str(folder.path), purge_step=start_step + 1 if folder.resume else None
         )
+        if self._track is not None:
+            folder.checkpoint_listeners.append(self._checkpointed)
         if not folder.resume:
             table = "\n".join(f"|{k}|{v}|" for k, v in dataclasses.asdict(args).items())
             self.writer.add_text("hyperparameters", f"|param|value|\n|-|-|\n{table}")
@@ -293,9 +308,19 @@ class RunLogger:
 
     def scalars(self, step: int, values: dict[str, float | torch.Tensor]) -> None:
         """Write scalars: numbers or one-element tensors (read with ``item()``, graph or not)."""
-        for name, value in values.items():
-            number = value.item() if isinstance(value, torch.Tensor) else float(value)
+        numbers = {
+            name: value.item() if isinstance(value, torch.Tensor) else float(value)
+            for name, value in values.items()
+        }
+        for name, number in numbers.items():
             self.writer.add_scalar(name, number, step)
+        if self._track is not None:
+            self._track.add(step, numbers)
+
+    def _checkpointed(self, step: int) -> None:
+        """After a checkpoint at ``step``: its events on disk, then W&B's rows up to it."""
+        self.writer.flush()
+        self._track.checkpointed(step)
 
     def episode(self, step: int, raw_return: float, length: int) -> None:
         """Log a finished training episode's raw return and length."""
@@ -327,38 +352,8 @@ class RunLogger:
         """Close the progress bar, flush the TensorBoard logs and end the tracked run."""
         self.progress.close()
         self.writer.close()
-        if self.tracking is not None:
-            self.tracking.finish()
-
-
-def start_tracking(folder: RunFolder, args: SACArgs) -> Any:
-    """Start (or, on resume, continue) the Weights & Biases run of ``--track``.
-
-    Its TensorBoard scalars are synced, its arguments are the run's config. The run's id is kept
-    in ``wandb_id`` in the run folder, so that a resumed run goes on in the same W&B run.
-    W&B's files go to ``wandb/`` in the output folder, beside the run folders;
-    ``WANDB_MODE=offline`` writes the run there only (``wandb sync`` uploads it later).
-
-    Returns:
-        The ``wandb`` run.
-    """
-    import wandb  # the track extra; SACArgs.validate has checked that it is installed
-
-    id_file = folder.path / "wandb_id"
-    if not (folder.resume and id_file.is_file()):
-        id_file.write_text(secrets.token_hex(8))  # W&B ids: letters and digits
-    return wandb.init(
-        project=args.wandb_project_name,
-        entity=args.wandb_entity,
-        name=folder.path.name,
-        id=id_file.read_text().strip(),
-        resume="allow",
-        config=dataclasses.asdict(args),
-        sync_tensorboard=True,
-        # Beside the run folders, not in one: W&B copies the TensorBoard files of the run
-        # folder into its own, which would copy itself again and again.
-        dir=str(folder.path.parent),
-    )
+        if self._track is not None:
+            self._track.finish()
 
 
 def finish(

@@ -314,6 +314,9 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
     def load(self, path: str | os.PathLike[str]) -> None:
         """Load a file written by :meth:`save` for the same spaces and model settings.
 
+        The weights, the optimizers' moments, the update count and a learned alpha come from the
+        file; the learning rates (``learning_rate``, ``alpha_lr``) stay this wrapper's config's.
+
         Raises:
             FileNotFoundError: If ``path`` does not exist.
             ValueError: If the file is no such checkpoint or was made for other spaces.

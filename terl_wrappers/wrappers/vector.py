@@ -126,6 +126,12 @@ class BatchedTrajectoryEntropy:
         self._length[rows] = 0
         self.started = True
 
+    @property
+    def at_episode_start(self) -> np.ndarray:
+        """Boolean mask of the rows whose next step is the first of its episode (scored with the
+        zero previous action)."""
+        return self._length == 0
+
     def invalidate_latents(self) -> None:
         """Forget the cached ``z`` (after the weights changed outside :meth:`step`)."""
         self._z_ok[:] = False
@@ -317,6 +323,9 @@ class SharedModelControls:
 
     def load(self, path: str | os.PathLike[str]) -> None:
         """Load a model file written by this wrapper or by ``TrajectoryEntropyWrapper.save``.
+
+        The weights, the optimizers' moments, the update count and a learned alpha come from the
+        file; the learning rates (``learning_rate``, ``alpha_lr``) stay this wrapper's config's.
 
         Raises:
             FileNotFoundError: If ``path`` does not exist.
