@@ -65,3 +65,36 @@ def test_welch_one_sided_p_and_holm_match_their_definitions():
     assert np.isnan(welch_p_greater([1.0], b))
     assert holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
     assert holm([0.5, float("nan"), 0.01]) == pytest.approx([0.5, float("nan"), 0.02], nan_ok=True)
+
+
+def write_robustness(path, returns: dict[str, list[float]]) -> None:
+    rows = ["run,task,method,seed,perturbation,level,episode,return,length"]
+    for method, values in returns.items():
+        for seed, value in enumerate(values, start=1):
+            run = f"walker-walk__{method}__seed{seed}"
+            rows += [f"{run},walker-walk,{method},{seed},none,0.0,{e},{value},1000" for e in (0, 1)]
+    path.write_text("\n".join(rows) + "\n")
+
+
+def test_terl_compare_bootstrap_adds_iqm_and_probability_of_improvement(tmp_path, capsys):
+    from terl_wrappers.cli import main
+
+    csv = tmp_path / "robustness.csv"
+    write_robustness(csv, {"a": [900, 910, 920, 930, 20], "b": [800, 810, 820, 830, 840]})
+    assert main(["compare", "--robustness", str(csv), "--method", "a", "--baseline", "b",
+                 "--bootstrap"]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    (line,) = [x for x in out.splitlines() if x.startswith("| Walker Walk |") and "IQM" not in x
+               and x.count("[") == 3]  # fmt: skip
+    # a's IQM trims its failed seed (20) and its best: the mean of 900, 910, 920 (5 runs, one
+    # cut at each end); b's is 820. A run of a beats one of b in 20 of 25 pairs.
+    cells = [c.strip() for c in line.split("|")]
+    assert cells[5].startswith("910 [") and cells[6].startswith("820 [")
+    assert cells[7].startswith("0.80 [")
+
+    write_robustness(csv, {"a": [900, 910, 920], "b": [800, 810, 820]})
+    argv = ["compare", "--robustness", str(csv), "--method", "a", "--baseline", "b", "--bootstrap"]
+    assert main(argv) == 2
+    assert "--allow-few-seeds" in capsys.readouterr().err
+    assert main([*argv, "--allow-few-seeds"]) == 0
+    assert "understate the uncertainty" in capsys.readouterr().err

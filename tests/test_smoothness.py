@@ -99,3 +99,42 @@ def test_action_metrics_check_their_input_and_the_csv_round_trips(tmp_path):
     (tmp_path / "other.csv").write_text("run,task\nx,y\n")
     with pytest.raises(ValueError, match="not a smoothness CSV"):
         sm.read_smoothness(tmp_path / "other.csv")
+
+
+def write_run(root, name: str, actions: np.ndarray) -> None:
+    import json
+
+    folder = root / name
+    folder.mkdir(parents=True)
+    seed = int(name.rsplit("seed", 1)[1])
+    summary = {"algorithm": "sac", "env_id": "dm_control/walker-walk-v0", "seed": seed}
+    (folder / "summary.json").write_text(json.dumps(summary))
+    states = np.zeros((len(actions), 24), np.float32)
+    np.savez(folder / "eval_trajectories.npz", states=states, actions=actions,
+             lengths=np.array([len(actions) // 2, len(actions) - len(actions) // 2]))  # fmt: skip
+
+
+def test_terl_smoothness_measures_each_episode_and_names_a_run_it_cannot_read(tmp_path, capsys):
+    from terl_wrappers.cli import main
+
+    runs = tmp_path / "runs"
+    # walker-walk's actions are in [-1, 1] already: the periods survive normalization.
+    write_run(runs, "walker-walk__sac__seed1", np.tile(sine(25), (1, 6))[:800])
+    write_run(runs, "walker-walk__sac__seed2", white_noise(dims=6)[:800])
+    (runs / "walker-walk__sac__seed3").mkdir()
+    (runs / "walker-walk__sac__seed3" / "summary.json").write_text(
+        '{"algorithm": "sac", "env_id": "dm_control/walker-walk-v0", "seed": 3}'
+    )
+    (runs / "walker-walk__sac__seed3" / "eval_trajectories.npz").write_bytes(b"PK\x03\x04 cut")
+
+    status = main(["smoothness", str(runs), "-o", str(tmp_path / "s.csv")])
+
+    assert status == 1
+    captured = capsys.readouterr()
+    assert "skipped walker-walk__sac__seed3" in captured.err
+    assert "4 episodes of 2 runs" in captured.out
+    rows = {(r.run[-1], r.episode): r for r in sm.read_smoothness(tmp_path / "s.csv")}
+    assert rows[("1", 0)].dt == DT and rows[("1", 0)].length == 400
+    assert rows[("1", 1)].values["periodicity_lag"] == 25
+    assert rows[("2", 0)].values["periodicity_height"] < 0.2
+    assert rows[("2", 0)].values["caps_smoothness"] > rows[("1", 0)].values["caps_smoothness"]

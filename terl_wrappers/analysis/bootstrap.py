@@ -76,7 +76,8 @@ def _check_seeds(groups: Sequence[np.ndarray], allow_few_seeds: bool) -> None:
         raise ValueError(
             f"a group has only {fewest} run(s): bootstrap intervals need at least "
             f"{MIN_BOOTSTRAP_SEEDS} per method and task (with 3 they are about 3 times too "
-            "narrow); use Welch's interval, or allow_few_seeds=True to compute them anyway"
+            "narrow); use Welch's interval, or compute them anyway (terl compare "
+            "--allow-few-seeds, allow_few_seeds=True)"
         )
 
 

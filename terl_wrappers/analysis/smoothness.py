@@ -37,13 +37,18 @@ from __future__ import annotations
 import csv
 import math
 import os
-from collections.abc import Iterable, Sequence
+from collections import defaultdict
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from terl_wrappers.analysis.compression import COMPRESSORS, PAPER_DECIMALS, npy_bytes
+
+if TYPE_CHECKING:
+    from terl_wrappers.analysis.runs import RunInfo
 
 #: The high-frequency band starts at this fraction of the Nyquist frequency.
 HIGH_FREQUENCY_FRACTION = 0.5
@@ -280,3 +285,105 @@ def episode_results(
         for i, a in enumerate(episodes)
         if len(a) >= 3
     ]
+
+
+def control_timestep(env_id: str) -> float:
+    """The task's control timestep in seconds (``env.unwrapped.dt``: DMC and Gymnasium MuJoCo).
+
+    Raises:
+        ValueError: If the env has no positive ``dt``.
+    """
+    from terl_wrappers.envs import make_env
+
+    env = make_env(env_id, record_statistics=False)
+    try:
+        dt = getattr(env.unwrapped, "dt", None)
+    finally:
+        env.close()
+    if not isinstance(dt, int | float) or not dt > 0:
+        raise ValueError(f"{env_id} has no control timestep (env.unwrapped.dt): got {dt!r}")
+    return float(dt)
+
+
+def measure_smoothness(
+    runs: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+    output: str | os.PathLike[str] = "smoothness.csv",
+    *,
+    decimals: int = PAPER_DECIMALS,
+    on_bad_run: Callable[[RunInfo, Exception], None] | None = None,
+) -> Path:
+    """Every measure of :data:`METRICS` for every episode of every run's final evaluation.
+
+    The actions of ``eval_trajectories.npz`` are brought to ``[-1, 1]`` with the task's action
+    bounds before measuring, so that tasks and methods compare.
+
+    Args:
+        runs: Run folders, or folders above them.
+        output: The CSV (overwritten, atomically).
+        decimals: Rounding of the actions before compression.
+        on_bad_run: Called with a run whose trajectories cannot be read or measured and the
+            error; that run is then left out. ``None``: the error is raised.
+
+    Returns:
+        The CSV's path.
+
+    Raises:
+        FileNotFoundError: If a path holds no run with ``eval_trajectories.npz``.
+    """
+    from terl_wrappers.analysis.runs import TRAJECTORIES_FILE, find_runs, read_trajectories
+    from terl_wrappers.envs import make_env
+    from terl_wrappers.spaces import ActionNormalizer
+
+    timesteps: dict[str, tuple[float, ActionNormalizer]] = {}
+    rows: list[SmoothnessResult] = []
+    for run in find_runs(runs, needs=TRAJECTORIES_FILE):
+        try:
+            _, actions, lengths = read_trajectories(run.trajectories_path)
+            if not run.env_id:
+                raise ValueError(f"{run.folder}: the run's task is unknown (no env_id)")
+            if run.env_id not in timesteps:
+                env = make_env(run.env_id, record_statistics=False)
+                normalizer = ActionNormalizer(env.action_space)
+                env.close()
+                timesteps[run.env_id] = (control_timestep(run.env_id), normalizer)
+            dt, normalizer = timesteps[run.env_id]
+            lengths = np.asarray(lengths, dtype=np.int64).reshape(-1)
+            if lengths.sum() != len(actions):
+                raise ValueError(f"episode lengths sum to {lengths.sum()}, not {len(actions)}")
+            normalized = normalizer.batch(actions).astype(np.float64)
+            episodes = np.split(normalized, np.cumsum(lengths)[:-1])
+            found = episode_results(run.run, run.task, run.method, run.seed, episodes, dt, decimals)
+        except Exception as err:  # whatever is wrong with the run, it cannot be measured
+            if on_bad_run is None:
+                raise
+            on_bad_run(run, err)
+            continue
+        rows += found
+    return write_smoothness(rows, output)
+
+
+def summarize_smoothness(results: Sequence[SmoothnessResult]) -> str:
+    """A Markdown table: per task and method, each measure's mean over runs ± 90% CI.
+
+    A run's value is the mean over its episodes; the interval is over runs (seeds).
+    """
+    from terl_wrappers.analysis.runs import order_methods, order_tasks, task_label
+    from terl_wrappers.analysis.stats import mean_ci
+
+    per_run: dict[tuple[str, str, str], list[SmoothnessResult]] = defaultdict(list)
+    for r in results:
+        per_run[(r.task, r.method, r.run)].append(r)
+    header = ["task", "method", "runs", *METRICS]
+    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    tasks = order_tasks({task for task, _, _ in per_run})
+    for task in tasks:
+        for method in order_methods({m for t, m, _ in per_run if t == task}):
+            runs = [rows for (t, m, _), rows in per_run.items() if (t, m) == (task, method)]
+            cells = []
+            for name in METRICS:
+                mean, half = mean_ci([np.mean([r.values[name] for r in rows]) for rows in runs])
+                cells.append(f"{mean:.3g}" + ("" if math.isnan(half) else f" ± {half:.2g}"))
+            lines.append(
+                f"| {task_label(task)} | `{method}` | {len(runs)} | " + " | ".join(cells) + " |"
+            )
+    return "\n".join(lines) + "\n"
