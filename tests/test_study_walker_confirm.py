@@ -244,3 +244,17 @@ def test_primary_analysis_gives_each_of_the_three_verdicts(tmp_path):
     robustness.write_text("\n".join(lines) + "\n")
     with pytest.raises(ValueError, match=r"sac seed 3: not 30 episodes at mass 2\.5: 0 episodes"):
         analyze.per_run_metrics(robustness, compression, analyze.study_mass_levels(levels))
+
+
+def test_the_committed_levels_count_the_unreached_lighter_level_twice():
+    analyze = load_module("analyze")
+    levels = analyze.study_mass_levels(
+        REPO / "studies" / "walker_confirm" / "levels" / "levels.json"
+    )
+    assert levels == [0.2, 0.2, 0.46, 1.3, 1.5, 1.8]
+    # The committed search gives the committed levels under the rule.
+    rule = load_levels()
+    search = REPO / "studies" / "walker_confirm" / "levels" / "search.csv"
+    chosen = rule.choose_all(rule.kept_fractions(search))
+    committed = json.loads((search.parent / "levels.json").read_text())
+    assert [dataclasses.asdict(c) for c in chosen] == committed

@@ -6,6 +6,8 @@
 #   bash studies/walker_confirm/run.sh archive [OUT]   # keep OUT's finished runs in the repository
 #   bash studies/walker_confirm/run.sh restore [OUT]   # copy the archived runs OUT lacks into it
 #   bash studies/walker_confirm/run.sh levels [OUT]    # choose the study's levels from SAC alone
+#   bash studies/walker_confirm/run.sh evaluate [OUT]  # the protocol on every policy (resumable)
+#   bash studies/walker_confirm/run.sh analyze [OUT]   # H1-H3 (primary.md) from the evaluation
 #
 # OUT defaults to ~/terl-study. The runs go to OUT/walker-confirm, two at a time, one torch
 # thread each, at nice 19, trained by a frozen copy (git archive) of the first study's commit
@@ -109,6 +111,32 @@ levels() {
     --json "$folder/levels.json"
 }
 
+# The protocol (docs/results/study_walker_confirm.md, "The evaluation"): every policy at the
+# study levels (studies/walker_confirm/levels/levels.json) and the paper's, 30 episodes each,
+# reset seeds 0-29; 30 rolled-out trajectories for bzip2. Resumable: terl evaluate keeps what
+# it has and evaluates the missing blocks.
+evaluate() {
+  local out=$1 folder=$1/evaluation runs
+  restore_archived_runs "$out" >/dev/null
+  mkdir -p "$folder"
+  git -C "$repo" rev-parse HEAD >"$folder/commit.txt"
+  runs=("$out"/walker-confirm/runs/*/ "$first_archive"/walker-walk__sac_terl_strong__seed*/)
+  MUJOCO_GL="${MUJOCO_GL:-egl}" nice -n 19 terl evaluate "${runs[@]}" \
+    --mass-scales 0.2 0.46 0.5 0.75 1.25 1.3 1.5 1.8 \
+    --action-sigmas 0.05 0.1 0.15 0.2 0.25 0.3 0.52 0.72 0.96 \
+    --obs-sigmas 0.02 0.04 0.06 0.08 0.1 0.27 0.37 0.49 \
+    --episodes 30 --seed 0 --no-progress -o "$folder/robustness.csv"
+  MUJOCO_GL="${MUJOCO_GL:-egl}" nice -n 19 terl compress "${runs[@]}" --rollout-episodes 30 \
+    --seed 0 --decimals 1 --algorithm bzip2 -o "$folder/compression.csv"
+}
+
+analyze() {
+  local folder=$1/evaluation
+  python "$repo/studies/walker_confirm/analyze.py" --robustness "$folder/robustness.csv" \
+    --compression "$folder/compression.csv" \
+    --levels "$repo/studies/walker_confirm/levels/levels.json" -o "$folder/primary.md"
+}
+
 main() {
   local out=${2:-$HOME/terl-study}
   case "${1:-}" in
@@ -116,7 +144,9 @@ main() {
     archive) archive_finished_runs "$out" ;;
     restore) restore_archived_runs "$out" ;;
     levels) levels "$out" ;;
-    *) echo "usage: bash $0 {train|archive|restore|levels} [OUT]" >&2; exit 2 ;;
+    evaluate) evaluate "$out" ;;
+    analyze) analyze "$out" ;;
+    *) echo "usage: bash $0 {train|archive|restore|levels|evaluate|analyze} [OUT]" >&2; exit 2 ;;
   esac
 }
 
