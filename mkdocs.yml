@@ -109,10 +109,17 @@ nav:
       - Compressibility: tutorials/compressibility.md
       - Stable-Baselines3: tutorials/stable_baselines3.md
       - Vector environments: tutorials/vectorized.md
+      - PPO, and where the wrapper goes: tutorials/ppo.md
       - The H1 walk task: tutorials/h1_walk.md
       - Sweeps, locally and on Ray: tutorials/sweeps.md
   - Guides:
       - Analysing runs (the terl command): analysis.md
+  - Perturbations:
+      - perturbations/index.md
+      - Physics changes: perturbations/physics.md
+      - Pushes: perturbations/pushes.md
+      - Action faults: perturbations/action_faults.md
+      - Observation faults: perturbations/observation_faults.md
   - API reference:
       - reference/index.md
       - Wrappers: reference/wrappers.md
