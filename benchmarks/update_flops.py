@@ -1,11 +1,12 @@
-"""Matrix-product FLOPs per environment step of each SAC variant's updates, counted by torch.
+"""Matrix-product FLOPs per environment step of each SAC variant, counted by torch.
 
 The speed targets compare env steps per second, so they hide how much arithmetic each code does
 per step. This counts it: torch's ``FlopCounterMode`` (matrix products, forward and backward)
-around the real ``update`` of each project script, built by the script's own ``main`` and
-captured before its loop starts, on a replay buffer of random cheetah-run transitions. One
-update with the actor step and one without are counted and averaged (the scripts update the
-actor every second step).
+around two short real runs of each project script (its own ``main``, its own loop) that differ
+only in how many steps they train after ``learning_starts``; the difference over the extra
+steps is the arithmetic of one env step of training: the updates (the actor every second step)
+and the acting. Both runs end with the same one-episode evaluation, which cancels. Work that a
+script does in NumPy (e.g. acting through a NumPy copy of the actor) is not counted.
 
 CleanRL's ``sac_continuous_action.py`` cannot be imported (it runs at import), so its schedule is
 rebuilt here from its source, with its network shapes: per env step one critic update (the
@@ -15,19 +16,21 @@ CleanRL does not freeze them, then the actor again without gradient for the temp
 
     python benchmarks/update_flops.py [--env-id dm_control/cheetah-run-v0]
 
-Prints a Markdown table; nothing is written.
+Prints a Markdown table; nothing is written. ``flops_per_step()`` is what
+``bench_sac_speed.py`` multiplies by each script's steps per second.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
+import io
 import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
@@ -46,36 +49,57 @@ def count(fn: Callable[[], object]) -> int:
     return counter.get_total_flops()
 
 
-def script_flops(script: str, env_id: str, output_dir: str) -> tuple[float, int, int]:
-    """(FLOPs per env step, obs dim, action dim) of a project script's ``update``."""
+def _load_script(script: str):
     spec = importlib.util.spec_from_file_location(script[:-3], ROOT / "cleanrl_scripts" / script)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses look their module up while the file runs
     spec.loader.exec_module(module)
-    captured: dict[str, object] = {}
+    return module
 
-    class Captured(Exception):
-        """Raised by the stand-in loop once the script has built everything."""
 
-    def capture(args: object, **parts: object) -> None:
-        captured.update(parts)
-        raise Captured
+#: Steps trained after learning_starts by the shorter and the longer run (both even: the actor
+#: updates every second step).
+SHORT, LONG = 4, 12
 
-    module.train = capture
-    args = module.Args(env_id=env_id, output_dir=output_dir, progress=False)
-    try:
-        module.main(args)
-    except Captured:
-        pass
-    replay, update, env = captured["replay"], captured["update"], captured["env"]
-    obs_dim, action_dim = env.observation_space.shape[0], captured["scaler"].dim
-    rng = np.random.default_rng(0)
-    for step in range(2 * BATCH):
-        obs, next_obs = rng.standard_normal((2, obs_dim), dtype=np.float32)
-        action, prev_action = rng.uniform(-1, 1, (2, action_dim)).astype(np.float32)
-        replay.add(obs, action, float(rng.random()), next_obs, False, prev_action, step % 100)
-    actor_step, critic_step = count(lambda: update(0)), count(lambda: update(1))
-    return (actor_step + critic_step) / 2, obs_dim, action_dim
+
+def script_flops(script: str, env_id: str, output_dir: str) -> tuple[float, int, int]:
+    """(FLOPs per env step, obs dim, action dim) of a project script, from two real runs."""
+    module = _load_script(script)
+    totals = []
+    for extra in (SHORT, LONG):
+        args = module.Args(
+            env_id=env_id,
+            output_dir=output_dir,
+            run_name=f"{script[:-3]}-{extra}",
+            progress=False,
+            learning_starts=BATCH,
+            batch_size=BATCH,
+            total_timesteps=BATCH + extra,
+            eval_every=10**9,
+            eval_episodes=1,
+            checkpoint_every=10**9,
+            max_episode_steps=20,
+            torch_threads=1,
+        )
+        with contextlib.redirect_stdout(io.StringIO()):  # the scripts' own reports
+            totals.append(count(lambda args=args: module.main(args)))
+    probe = module.Args(env_id=env_id)
+    from terl_wrappers.envs import make_env
+
+    env = make_env(probe.env_id)
+    obs_dim, action_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    env.close()
+    return (totals[1] - totals[0]) / (LONG - SHORT), obs_dim, action_dim
+
+
+def flops_per_step(env_id: str = "dm_control/cheetah-run-v0") -> dict[str, float]:
+    """FLOPs per env step of CleanRL's schedule (key ``"cleanrl"``) and of each script."""
+    torch.manual_seed(0)
+    flops: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as output_dir:
+        for script in SCRIPTS:
+            flops[script], obs_dim, action_dim = script_flops(script, env_id, output_dir)
+    return {"cleanrl": cleanrl_flops(obs_dim, action_dim), **flops}
 
 
 def cleanrl_flops(obs_dim: int, action_dim: int) -> float:
@@ -112,24 +136,17 @@ def cleanrl_flops(obs_dim: int, action_dim: int) -> float:
     return (2 * count(critic_update) + 2 * count(actor_update)) / 2
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env-id", default="dm_control/cheetah-run-v0")
-    args = parser.parse_args()
-    torch.manual_seed(0)
-    rows = []
-    with tempfile.TemporaryDirectory() as output_dir:
-        for script in SCRIPTS:
-            flops, obs_dim, action_dim = script_flops(script, args.env_id, output_dir)
-            rows.append((script, flops))
-    rows.insert(
-        0, ("CleanRL sac_continuous_action.py (its schedule)", cleanrl_flops(obs_dim, action_dim))
-    )
-    cleanrl = rows[0][1]
-    print(f"{args.env_id}: obs {obs_dim}, action {action_dim}, batch {BATCH}, hidden {HIDDEN}\n")
+    args = parser.parse_args(argv)
+    flops = flops_per_step(args.env_id)
+    cleanrl = flops["cleanrl"]
+    print(f"{args.env_id}: batch {BATCH}, hidden {HIDDEN}\n")
     print("| code | GFLOP per env step | vs CleanRL |\n|---|---:|---:|")
-    for name, flops in rows:
-        print(f"| {name} | {flops / 1e9:.3f} | {flops / cleanrl:.2f}x |")
+    for name, value in flops.items():
+        label = "CleanRL sac_continuous_action.py (its schedule)" if name == "cleanrl" else name
+        print(f"| {label} | {value / 1e9:.3f} | {value / cleanrl:.2f}x |")
 
 
 if __name__ == "__main__":

@@ -11,6 +11,8 @@ CleanRL scripts' ones:
   ``tanh(mu(s))`` is exact; stochastic actions differ, since SB3 clips the log std where the
   project's actor squashes it);
 - ``sac.zip``: the SB3 model itself;
+- ``terl_model.pt`` (with TERL): the wrapper's final encoder and predictor, which
+  ``terl predictability`` scores the run's own bits with;
 - ``eval_trajectories.npz`` and ``summary.json`` of the final evaluation;
 - TensorBoard ``eval/return`` every ``--eval-every`` steps, SB3's own logs next to it.
 
@@ -74,6 +76,9 @@ class Args:
     """hold this many bits per step by dual ascent on alpha (None: alpha stays fixed)"""
     terl_learning_starts: int = 1_000
     """transitions the wrapper collects before it trains its model"""
+    bonus_before_first_update: bool = False
+    """pay the wrapper's bonus from the first step, not only after its model's first update (the
+    first walker study's SB3 arm ran so: the wrapper had no warm-up then)"""
     eval_every: int = 10_000
     """evaluate the deterministic policy every this many steps"""
     eval_episodes: int = 10
@@ -195,6 +200,7 @@ def main(args: Args) -> dict[str, Any]:
             alpha=args.alpha,
             target_bits=args.target_bits,
             learning_starts=args.terl_learning_starts,
+            bonus_before_first_update=args.bonus_before_first_update,
             seed=args.seed,
         )
         env = terl
@@ -233,6 +239,7 @@ def main(args: Args) -> dict[str, Any]:
         "args": asdict(args),
     }
     if terl is not None:
+        terl.save(folder / "terl_model.pt")
         summary["alpha"] = terl.alpha
         summary["terl_updates"] = terl.trainer.num_updates
     write_summary(folder / "summary.json", summary)

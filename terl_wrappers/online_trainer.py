@@ -168,11 +168,22 @@ class TrainingConfig:
     seed: int | None = None
     """Seeds the model's initialization and its replay sampling; the global torch RNG is left
     untouched. At most ``2**64 - 1`` (:data:`MAX_SEED`), as ``torch.manual_seed`` takes."""
+    bonus_before_first_update: bool = False
+    """Pay the bonus from the first step. By default none is paid until the model's first update
+    (``learning_starts`` transitions): an untrained predictor scores any action at 50-90 bits
+    per step, and its ``log q`` would only add noise to the agent's first rewards. ``log q`` and
+    the bits are measured either way."""
 
     def __post_init__(self) -> None:
         # Frozen: normalized values are written past the dataclass's __setattr__. They become
         # plain Python values (NumPy scalars too), as a checkpoint must hold them.
         object.__setattr__(self, "alpha", validate_alpha(self.alpha))
+        if not isinstance(self.bonus_before_first_update, bool | np.bool_):
+            raise TypeError(
+                "bonus_before_first_update must be True or False, got "
+                f"{self.bonus_before_first_update!r}"
+            )
+        object.__setattr__(self, "bonus_before_first_update", bool(self.bonus_before_first_update))
         for name in ("learning_rate", "alpha_lr"):
             value = real_number(name, getattr(self, name))
             if not (math.isfinite(value) and value > 0):
@@ -244,9 +255,32 @@ class TerlConfig(TrainingConfig):
     dimension is ``-log_std_bounds[0] - 0.92``."""
     observation_keys: tuple[str, ...] | None = None
     """For Dict observations, the keys the encoder reads, in this order (default: all)."""
+    action_bounds: tuple[Any, Any] | None = None
+    """``(low, high)`` that actions are scored within, scalars or one value per action entry
+    (default: the action space's). Needed when the action space has infinite bounds (the
+    wrapper refuses such a space otherwise): scoring an unbounded Gaussian sample says nothing
+    about the action the env performs."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.action_bounds is not None:
+            bounds = self.action_bounds
+            if isinstance(bounds, str) or not isinstance(bounds, Iterable):
+                raise TypeError(f"action_bounds must be (low, high), got {bounds!r}")
+            bounds = tuple(bounds)
+            if len(bounds) != 2:
+                raise ValueError(f"action_bounds must be (low, high), got {self.action_bounds!r}")
+            low, high = (np.asarray(b, dtype=np.float64) for b in bounds)
+            if not (np.isfinite(low).all() and np.isfinite(high).all()):
+                raise ValueError(f"action_bounds must be finite, got {self.action_bounds!r}")
+            if np.broadcast(low, high).ndim > 1 or not (low < high).all():
+                raise ValueError(
+                    "action_bounds must be scalars or flat sequences with low < high, got "
+                    f"{self.action_bounds!r}"
+                )
+            # Plain values, as RecordConstructorArgs and a rebuilt wrapper take them.
+            plain = tuple(float(b) if b.ndim == 0 else tuple(b.tolist()) for b in (low, high))
+            object.__setattr__(self, "action_bounds", plain)
         for name in ("latent_dim", "hidden_dim"):
             object.__setattr__(self, name, _integer(name, getattr(self, name), 1))
         bounds = self.log_std_bounds
@@ -402,6 +436,17 @@ class OnlineEntropyTrainer:
     def target_bits(self) -> float | None:
         """The bits per step that alpha holds, or ``None`` for a fixed alpha."""
         return self.training.target_bits
+
+    @property
+    def bonus_on(self) -> bool:
+        """Whether the wrappers pay the bonus now: after the first update (or always, with
+        ``bonus_before_first_update``)."""
+        return self.num_updates > 0 or self.training.bonus_before_first_update
+
+    @property
+    def bonus_weight(self) -> float:
+        """The weight the bonus is paid with now: ``alpha``, or 0.0 before the first update."""
+        return self._alpha if self.bonus_on else 0.0
 
     def __len__(self) -> int:
         return self._size

@@ -5,9 +5,9 @@ Three checks:
 * **The pages run.** Every page under ``docs/`` with runnable fenced blocks is one test. Its
   ``python`` blocks run in order in one Python process with one shared namespace (like a
   notebook); its ``bash`` blocks run with ``bash -euo pipefail``, in the same order. They run in a
-  fresh temporary folder holding symlinks to the repository's ``cleanrl_scripts/`` and
-  ``benchmarks/``, with this interpreter's ``python`` and ``terl`` first on ``PATH``,
-  ``MUJOCO_GL=egl``, ``MENAGERIE_ROOT`` passed on, a non-interactive matplotlib backend and
+  fresh temporary folder holding symlinks to the repository's ``cleanrl_scripts/``,
+  ``benchmarks/`` and ``examples/``, with this interpreter's ``python`` and ``terl`` first on
+  ``PATH``, ``MUJOCO_GL=egl``, ``MENAGERIE_ROOT`` passed on, a non-interactive matplotlib backend and
   one OpenMP thread (for speed on a shared machine; it changes no result). Blocks in any other
   language (``text``, ``console``, ``toml``, ...) are shown, not run. An HTML comment on the line
   right before a block adjusts it:
@@ -65,7 +65,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 DOCS = REPO_ROOT / "docs"
 RUNNABLE_LANGUAGES = ("python", "bash")
 # Folders a page's code may use, linked into its temporary working folder.
-LINKED_FOLDERS = ("cleanrl_scripts", "benchmarks")
+LINKED_FOLDERS = ("cleanrl_scripts", "benchmarks", "examples")
 # Stops a page that hangs, not a slow machine: tutorials/baselines.md took 190 s on its own on a
 # 2-core machine shared with other jobs (load 11), longer beside the suite's second worker.
 PAGE_TIMEOUT_S = 900

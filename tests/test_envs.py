@@ -54,7 +54,7 @@ def test_make_env_wraps_with_terl_and_keeps_raw_return_in_episode_statistics():
     env = make_env(
         "dm_control/hopper-stand-v0",
         terl_alpha=1e-2,
-        terl_kwargs={"seed": 0},
+        terl_kwargs={"seed": 0, "bonus_before_first_update": True},
         max_episode_steps=25,
     )
     assert isinstance(env, TrajectoryEntropyWrapper)

@@ -39,7 +39,9 @@ def model_log_q(wrapper, obs, action, next_obs, prev_action, keys) -> float:
     ids=["all-keys", "observation+desired_goal"],
 )
 def test_fetch_reach_dict_observations_are_flattened_by_the_chosen_keys(keys):
-    env = TrajectoryEntropyWrapper(gym.make(ENV_ID), alpha=0.01, observation_keys=keys, seed=0)
+    env = TrajectoryEntropyWrapper(
+        gym.make(ENV_ID), alpha=0.01, observation_keys=keys, seed=0, bonus_before_first_update=True
+    )
     # Gymnasium's Dict space sorts its keys, and the encoder reads them in that order.
     order = sorted(keys or env.observation_space.spaces)
     assert env.model.config.obs_dim == sum(env.observation_space[k].shape[0] for k in order)

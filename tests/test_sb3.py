@@ -124,7 +124,10 @@ def test_relabeling_stays_exact_after_the_resets_of_a_second_and_a_resumed_learn
     # Episodes of 50 steps, learn() calls of 30 vector steps (60 timesteps of 2 envs): each call
     # after the first begins with SB3's reset() in mid-episode, which no done flag announces.
     venv = TerlVecEnvWrapper(
-        DummyVecEnv([lambda: periodic_env_cls(episode_length=50)] * 2), alpha=0.5, seed=0
+        DummyVecEnv([lambda: periodic_env_cls(episode_length=50)] * 2),
+        alpha=0.5,
+        seed=0,
+        bonus_before_first_update=True,  # the frozen model never updates: pay its bonus anyway
     )
     venv.freeze()  # a fixed model: relabeling must give back each collected bonus
     sac = dict(learning_starts=40, batch_size=16, policy_kwargs={"net_arch": [16, 16]}, seed=0)
@@ -166,7 +169,7 @@ def test_per_env_wrappers_through_make_vec_env_give_shaped_rewards_and_raw_monit
         n_envs=2,
         seed=0,
         wrapper_class=TrajectoryEntropyWrapper,
-        wrapper_kwargs={"alpha": 0.01, "seed": 0},
+        wrapper_kwargs={"alpha": 0.01, "seed": 0, "bonus_before_first_update": True},
     )
     venv.reset()
     raw_sum = np.zeros(2)

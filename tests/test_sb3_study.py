@@ -65,12 +65,35 @@ def test_sb3_terl_run_writes_a_run_folder_the_analysis_reads_and_resumes(study, 
     np.testing.assert_allclose(ours, sb3_actions, atol=1e-5)
 
     # Resume from the step-200 checkpoint to a longer run.
-    resumed = run(study, "--total-timesteps", "400", "--resume", *every, *out)
+    # Two final evaluation episodes: the own bits below train on one and score the other.
+    resumed = run(
+        study, "--total-timesteps", "400", "--resume", *every, *out, "--eval-episodes", "2"
+    )
     assert resumed["steps"] == 400
     assert json.loads((folder / "summary.json").read_text())["steps"] == 400
     with pytest.raises(FileExistsError, match="finished run"):
         run(study, "--total-timesteps", "400", *every, *out)
     assert torch.load(folder / "model.pt", weights_only=True)["algorithm"] == "sb3_sac_terl"
+
+    # The wrapper's final model is kept with the policy: the run's own bits can be measured.
+    from terl_wrappers.analysis.predictability import measure_predictability
+
+    assert (folder / "terl_model.pt").is_file()
+    (bits,) = measure_predictability(folder, max_updates=20)
+    assert np.isfinite(bits.own_bits) and np.isfinite(bits.shared_bits)
+
+
+def test_the_bonus_is_paid_from_the_first_step_when_asked(study, tmp_path):
+    # The first walker study's SB3 arm ran without warm-up: the flag reproduces it.
+    out = ["--output-dir", str(tmp_path), "--eval-every", "150", "--total-timesteps", "150"]
+    warm = run(study, *out, "--run-name", "warm")
+    early = run(study, *out, "--run-name", "early", "--bonus-before-first-update")
+    assert warm["args"]["bonus_before_first_update"] is False
+    assert early["args"]["bonus_before_first_update"] is True
+    # SB3 learns from step 100 on: the shaped rewards differ, so do the policies.
+    weights = [load_policy(tmp_path / name / "model.pt")[0].actor for name in ("warm", "early")]
+    first, second = (next(w.parameters()).detach() for w in weights)
+    assert not torch.equal(first, second)
 
 
 def test_plain_sb3_run_and_target_bits(study, tmp_path):

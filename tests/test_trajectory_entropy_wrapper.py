@@ -25,7 +25,9 @@ def torch_log_q(wrapper, obs, action, next_obs, prev_action) -> float:
 
 
 def test_shaped_reward_is_raw_plus_alpha_log_q_and_log_q_is_the_models(periodic_env_cls):
-    env = TrajectoryEntropyWrapper(periodic_env_cls(), alpha=0.3, seed=0, learning_starts=10**6)
+    env = TrajectoryEntropyWrapper(
+        periodic_env_cls(), alpha=0.3, seed=0, learning_starts=10**6, bonus_before_first_update=True
+    )
     obs, _ = env.reset(seed=0)
     prev = np.zeros(2, np.float32)
     for _ in range(20):
@@ -40,6 +42,41 @@ def test_shaped_reward_is_raw_plus_alpha_log_q_and_log_q_is_the_models(periodic_
             torch_log_q(env, obs, action, next_obs, prev), abs=1e-4
         )
         obs, prev = next_obs, action
+
+
+def test_no_bonus_is_paid_before_the_models_first_update(periodic_env_cls):
+    env = TrajectoryEntropyWrapper(
+        periodic_env_cls(), alpha=0.3, seed=0, learning_starts=64, batch_size=32, train_every=8
+    )
+    env.reset(seed=0)
+    seen = []
+    for _ in range(200):
+        _, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        if terminated or truncated:
+            env.reset()
+        if info["terl_skipped"] is None:
+            seen.append((env.trainer.num_updates, info["terl_bonus_on"], reward, info))
+    before = [(r, i) for updates, on, r, i in seen if not on]
+    after = [(r, i) for updates, on, r, i in seen if on]
+    assert len(before) >= 64 and after, "the model must update within the episode"
+    for reward, info in before:
+        # log q is still measured, but the agent gets the raw reward.
+        assert reward == info["terl_raw_reward"] and info["terl_bonus"] == 0.0
+        assert math.isfinite(info["terl_log_q"])
+    for reward, info in after:
+        assert reward == info["terl_raw_reward"] + 0.3 * info["terl_log_q"]
+    # The step whose transition triggered the first update was scored by the untrained model.
+    first_on = next(i for i, (_, on, _, _) in enumerate(seen) if on)
+    assert seen[first_on - 1][0] == 1 and seen[first_on][0] == 1
+    # Relabeling follows the same rule: nothing before the first update.
+    fresh = TrajectoryEntropyWrapper(periodic_env_cls(), alpha=0.3, seed=0)
+    obs, _ = fresh.reset(seed=0)
+    action = fresh.action_space.sample()
+    next_obs, *_ = fresh.step(action)
+    batch = (obs[None], action[None], next_obs[None], np.zeros((1, 2)))
+    assert fresh.relabel_bonus(*batch).tolist() == [0.0]
+    with pytest.raises(TypeError, match="bonus_before_first_update must be True or False"):
+        TrajectoryEntropyWrapper(periodic_env_cls(), bonus_before_first_update="yes")
 
 
 def test_alpha_zero_leaves_rewards_unchanged_on_dmc():
@@ -509,8 +546,10 @@ def test_target_bits_moves_alpha_towards_the_budget_and_reports_it(periodic_env_
     strict, loose = make(-20.0), make(20.0)
     info_strict, info_loose = _run(strict, 300), _run(loose, 300)
     assert strict.alpha > 1e-2 > loose.alpha
-    assert info_strict["terl_alpha"] == pytest.approx(strict.alpha, rel=0.05)
-    assert info_loose["terl_alpha"] == pytest.approx(loose.alpha, rel=0.05)
+    # The last step's alpha is the one before the last update: one Adam step of log alpha
+    # (about alpha_lr) away, exp(0.05) = 1.051.
+    assert info_strict["terl_alpha"] == pytest.approx(strict.alpha, rel=0.06)
+    assert info_loose["terl_alpha"] == pytest.approx(loose.alpha, rel=0.06)
     with pytest.raises(ValueError, match="positive starting alpha"):
         TrajectoryEntropyWrapper(periodic_env_cls(), alpha=0.0, target_bits=0.0)
 

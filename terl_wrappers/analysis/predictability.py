@@ -199,8 +199,34 @@ def _read_episodes(run: RunInfo) -> Episodes:
     return Episodes(states.astype(np.float32), normalized, lengths.astype(np.int64))
 
 
+#: A run's file of the reward wrapper's final model (``TrajectoryEntropyWrapper.save``), which
+#: examples/sb3_study.py writes beside a policy that does not use the encoder itself.
+WRAPPER_MODEL_FILE = "terl_model.pt"
+
+
+def _wrapper_model(path: Path) -> TrajectoryEntropyModel:
+    """The entropy model of a wrapper's saved file (``TrajectoryEntropyWrapper.save``)."""
+    from terl_wrappers.online_trainer import CHECKPOINT_FORMAT
+
+    state = load_torch_file(path, what="TERL wrapper model")
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(
+            f"{path} is not a TERL wrapper's model file (TrajectoryEntropyWrapper.save): "
+            "remove it, or put the file the run's wrapper saved there"
+        )
+    try:
+        model = TrajectoryEntropyModel(EntropyModelConfig(**state["model_config"]))
+        model.load_state_dict(state["model"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+        raise ValueError(
+            f"{path}: its entropy model does not load ({type(err).__name__}: {err})"
+        ) from None
+    return model
+
+
 def _own_model(run: RunInfo, episodes: Episodes) -> TrajectoryEntropyModel | None:
-    """The run's learned entropy model, if its ``model.pt`` holds one (TERL runs).
+    """The run's learned entropy model: in its ``model.pt`` (the TERL scripts' runs), or in
+    ``terl_model.pt`` beside it (a reward wrapper's, e.g. examples/sb3_study.py's runs).
 
     Raises:
         UnreadableFileError: If ``model.pt`` cannot be read.
@@ -218,7 +244,12 @@ def _own_model(run: RunInfo, episodes: Episodes) -> TrajectoryEntropyModel | Non
         )
     encoder = state.get("encoder")
     if not (isinstance(encoder, dict) and encoder.get("kind") == "terl"):
-        return None
+        wrapper_file = run.folder / WRAPPER_MODEL_FILE
+        if not wrapper_file.is_file():
+            return None
+        model = _wrapper_model(wrapper_file)
+        path = wrapper_file
+        return _checked_sizes(model, episodes, path, run).eval()
     extra = state.get("extra")
     weights = extra.get("entropy_model") if isinstance(extra, dict) else None
     if not isinstance(weights, dict):
@@ -236,14 +267,20 @@ def _own_model(run: RunInfo, episodes: Episodes) -> TrajectoryEntropyModel | Non
             f"policy file {path}: its entropy model does not load ({type(err).__name__}: "
             f"{err}): put the model.pt that sac_terl.py wrote for the run there"
         ) from None
+    return _checked_sizes(model, episodes, path, run).eval()
+
+
+def _checked_sizes(
+    model: TrajectoryEntropyModel, episodes: Episodes, path: Path, run: RunInfo
+) -> TrajectoryEntropyModel:
     sizes = (model.config.obs_dim, model.config.action_dim)
     recorded = (episodes.states.shape[1], episodes.actions.shape[1])
     if sizes != recorded:
         raise ValueError(
-            f"policy file {path}: its entropy model reads states and actions of {sizes} numbers, "
+            f"{path}: its entropy model reads states and actions of {sizes} numbers, "
             f"but {run.trajectories_path} holds {recorded}: the two files are of different runs"
         )
-    return model.eval()
+    return model
 
 
 def _bits(model: TrajectoryEntropyModel, episodes: Episodes) -> float:

@@ -18,6 +18,7 @@ model, as the paper does, instead of replaying the bonus of the model that colle
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -35,15 +36,23 @@ from terl_wrappers.wrappers.trajectory_entropy import (
     INFO_ALPHA,
     INFO_BITS,
     INFO_BONUS,
+    INFO_BONUS_ON,
     INFO_EPISODE,
     INFO_LOG_Q,
     INFO_RAW_REWARD,
     INFO_SKIPPED,
     make_trainer,
+    warn_if_normalized,
 )
 from terl_wrappers.wrappers.vector import BatchedTrajectoryEntropy, SharedModelControls
 
-__all__ = ["TerlCallback", "TerlReplayBuffer", "TerlVecEnvWrapper", "find_terl_vec_env"]
+__all__ = [
+    "TerlCallback",
+    "TerlReplayBuffer",
+    "TerlVecEnvWrapper",
+    "find_terl_vec_env",
+    "make_terl_vec_env",
+]
 
 
 class TerlVecEnvWrapper(SharedModelControls, VecEnvWrapper):
@@ -86,6 +95,7 @@ class TerlVecEnvWrapper(SharedModelControls, VecEnvWrapper):
             venv.observation_space, venv.action_space, self.config, venv.num_envs
         )
         self._core = BatchedTrajectoryEntropy(self.trainer, flattener, normalizer, venv.num_envs)
+        warn_if_normalized(venv, extra=(VecNormalize,))
         self._actions: np.ndarray | None = None
         self.last_episode_starts: np.ndarray | None = None
 
@@ -123,6 +133,7 @@ class TerlVecEnvWrapper(SharedModelControls, VecEnvWrapper):
             info[INFO_BONUS] = float(scores.bonus[i])
             info[INFO_BITS] = float(scores.bits[i])
             info[INFO_ALPHA] = scores.alpha
+            info[INFO_BONUS_ON] = scores.bonus_on
             info[INFO_SKIPPED] = scores.skipped[i]
         if stats is not None:
             for i in done_rows:
@@ -328,3 +339,69 @@ class TerlCallback(BaseCallback):
                 self.logger.record("terl/model_updates", self._terl.trainer.num_updates)
                 self.logger.record("terl/model_loss", self._terl.trainer.last_loss)
         return True
+
+
+def make_terl_vec_env(
+    env_fn: Callable[[], gym.Env[Any, Any]],
+    n_envs: int = 1,
+    *,
+    seed: int | None = None,
+    vec_env_cls: type[VecEnv] | None = None,
+    monitor_dir: str | None = None,
+    **terl_settings: Any,
+) -> VecEnv:
+    """SB3's ``make_vec_env`` with one ``TrajectoryEntropyWrapper`` per sub-environment, each
+    with its own seed: ``seed + rank``, as SB3 seeds the environments themselves.
+
+    ``make_vec_env(..., wrapper_class=TrajectoryEntropyWrapper, wrapper_kwargs={"seed": s})``
+    gives every sub-environment's model the same seed (SB3 passes the same keywords to each).
+    The stack per sub-environment is SB3's: the env, ``Monitor`` (so ``rollout/ep_rew_mean`` is
+    the raw return), then the TERL wrapper. For one model shared by all sub-environments use
+    :class:`TerlVecEnvWrapper` instead.
+
+    Args:
+        env_fn: Builds one environment (called once per sub-environment, in its process).
+        n_envs: Sub-environments.
+        seed: Seeds the sub-environments (at their first reset) and their action spaces, and
+            each TERL model with ``seed + rank``; ``None`` leaves all unseeded.
+        vec_env_cls: ``DummyVecEnv`` (the default) or ``SubprocVecEnv``.
+        monitor_dir: Where ``Monitor`` writes its CSV files (``None``: nowhere).
+        **terl_settings: Other fields of :class:`~terl_wrappers.online_trainer.TerlConfig`.
+
+    Raises:
+        ValueError: If ``n_envs`` is not positive.
+
+    Example:
+        >>> import gymnasium as gym
+        >>> venv = make_terl_vec_env(lambda: gym.make("Pendulum-v1"), n_envs=2, seed=3)
+        >>> [env.config.seed for env in venv.envs]
+        [3, 4]
+    """
+    import os
+
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from terl_wrappers.wrappers.trajectory_entropy import TrajectoryEntropyWrapper
+
+    if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs < 1:
+        raise ValueError(f"n_envs must be a positive int, got {n_envs!r}")
+
+    def builder(rank: int) -> Callable[[], gym.Env[Any, Any]]:
+        def build() -> gym.Env[Any, Any]:
+            env = env_fn()
+            if seed is not None:
+                env.action_space.seed(seed + rank)
+            path = None if monitor_dir is None else os.path.join(monitor_dir, str(rank))
+            if path is not None:
+                os.makedirs(monitor_dir, exist_ok=True)
+            env = Monitor(env, filename=path)
+            rank_seed = None if seed is None else seed + rank
+            return TrajectoryEntropyWrapper(env, seed=rank_seed, **terl_settings)
+
+        return build
+
+    venv = (vec_env_cls or DummyVecEnv)([builder(rank) for rank in range(n_envs)])
+    if seed is not None:
+        venv.seed(seed)
+    return venv

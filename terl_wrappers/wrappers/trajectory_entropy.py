@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any, SupportsFloat
@@ -28,6 +29,9 @@ INFO_BITS = "terl_bits"
 INFO_SKIPPED = "terl_skipped"
 #: ``info`` key: the weight alpha the step's bonus used (it moves under ``target_bits``).
 INFO_ALPHA = "terl_alpha"
+#: ``info`` key: whether the bonus was paid (``False`` before the model's first update, unless
+#: ``bonus_before_first_update``).
+INFO_BONUS_ON = "terl_bonus_on"
 #: ``info`` key, set when an episode ends: raw and shaped return, mean bits per step, length.
 INFO_EPISODE = "terl_episode"
 
@@ -49,6 +53,71 @@ def check_action_shape(action: Any, space: gym.spaces.Box) -> None:
         raise ValueError(f"action of shape {shape} for an action space of shape {space.shape}")
 
 
+def scored_action_space(action_space: gym.Space[Any], config: TerlConfig) -> gym.spaces.Box:
+    """The Box whose bounds the wrapper normalizes actions by: the env's, or ``action_bounds``.
+
+    Raises:
+        TypeError: If the action space is not a Box.
+        ValueError: If it has an infinite bound and ``action_bounds`` is not given, or
+            ``action_bounds`` does not fit its shape.
+    """
+    if not isinstance(action_space, gym.spaces.Box):
+        raise TypeError(
+            f"TERL scores continuous actions: the action space must be a Box, got {action_space}"
+        )
+    if config.action_bounds is None:
+        if not (np.isfinite(action_space.low).all() and np.isfinite(action_space.high).all()):
+            raise ValueError(
+                f"the action space {action_space} has infinite bounds, so TERL cannot normalize "
+                "the actions it scores. Put TERL inside the wrapper that widens the bounds (e.g. "
+                "ClipAction(TrajectoryEntropyWrapper(env)), as PPO's recipes do), or give the "
+                "bounds the env really acts within: action_bounds=(low, high)"
+            )
+        return action_space
+    low, high = (np.asarray(b, dtype=np.float64) for b in config.action_bounds)
+    try:
+        low, high = (np.broadcast_to(b, action_space.shape) for b in (low, high))
+    except ValueError:
+        raise ValueError(
+            f"action_bounds {config.action_bounds} do not fit the action shape "
+            f"{action_space.shape}: give scalars or one value per action entry"
+        ) from None
+    dtype = action_space.dtype
+    return gym.spaces.Box(low.astype(dtype), high.astype(dtype), dtype=dtype)
+
+
+#: Wrappers inside which TERL's "raw" reward or its observations would be normalized ones.
+_NORMALIZERS: tuple[type, ...] = (
+    gym.wrappers.NormalizeReward,
+    gym.wrappers.NormalizeObservation,
+    gym.wrappers.vector.NormalizeReward,
+    gym.wrappers.vector.NormalizeObservation,
+)
+
+
+def warn_if_normalized(env: Any, extra: tuple[type, ...] = ()) -> None:
+    """Warn once if a reward or observation normalizer is inside TERL (``env`` or below it).
+
+    TERL's ``terl_raw_reward`` and ``raw_return`` are then normalized rewards, and its model
+    learns on normalized observations whose scale drifts; normalizers belong outside TERL.
+    """
+    kinds = _NORMALIZERS + extra
+    layer, seen = env, 0
+    while layer is not None and seen < 100:
+        if isinstance(layer, kinds):
+            warnings.warn(
+                f"TERL wraps {type(layer).__name__}: its terl_raw_reward and raw_return will be "
+                "normalized rewards, and its model learns on normalized observations. Put the "
+                "normalizer outside TERL (e.g. NormalizeReward(TrajectoryEntropyWrapper(env)), "
+                "VecNormalize(TerlVecEnvWrapper(venv))); docs/tutorials/ppo.md has the order",
+                UserWarning,
+                stacklevel=3,
+            )
+            return
+        layer = getattr(layer, "env", None) or getattr(layer, "venv", None)
+        seen += 1
+
+
 def make_trainer(
     observation_space: gym.Space[Any],
     action_space: gym.Space[Any],
@@ -62,8 +131,10 @@ def make_trainer(
 
     Raises:
         TypeError: If the action space is not a Box or the observations cannot be flattened.
+        ValueError: If the action space has an infinite bound and ``config.action_bounds`` is
+            not given (:func:`scored_action_space`).
     """
-    normalizer = ActionNormalizer(action_space)
+    normalizer = ActionNormalizer(scored_action_space(action_space, config))
     flattener = ObservationFlattener(observation_space, config.observation_keys)
     trainer = OnlineEntropyTrainer(
         config.model_config(obs_dim=flattener.dim, action_dim=normalizer.dim),
@@ -88,11 +159,18 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
 
     ``info`` of every step holds :data:`INFO_RAW_REWARD` (``"terl_raw_reward"``),
     :data:`INFO_LOG_Q` (``"terl_log_q"``, nats), :data:`INFO_BONUS` (``"terl_bonus"``),
-    :data:`INFO_BITS` (``"terl_bits"``), :data:`INFO_ALPHA` (``"terl_alpha"``) and
+    :data:`INFO_BITS` (``"terl_bits"``), :data:`INFO_ALPHA` (``"terl_alpha"``),
+    :data:`INFO_BONUS_ON` (``"terl_bonus_on"``) and
     :data:`INFO_SKIPPED` (``"terl_skipped"``: ``None``, or why a step was neither scored nor
     trained on, e.g. a non-finite observation from the inner env). At the end of an episode
     :data:`INFO_EPISODE` (``"terl_episode"``) holds ``raw_return``, ``shaped_return``,
     ``bits_per_step`` and ``length``; the next step needs a ``reset()``.
+
+    Warm-up: no bonus is paid until the model's first update (``learning_starts``
+    transitions): an untrained predictor scores any action at 50-90 bits per step, and its
+    ``log q`` would only add noise to the agent's first rewards. ``log q`` and the bits are
+    measured from the first step, and :data:`INFO_BONUS_ON` says whether the bonus was paid;
+    ``bonus_before_first_update=True`` pays it from the first step.
 
     Alpha: the paper grid-searched it per task (1e-4 on walker-walk, 1e-5 elsewhere). With
     ``target_bits`` the wrapper sets it itself: alpha becomes a dual variable that holds the
@@ -130,10 +208,16 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
         >>> env = TrajectoryEntropyWrapper(gym.make("Pendulum-v1"), alpha=0.01, seed=0)
         >>> obs, info = env.reset(seed=0)
         >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
-        >>> reward == info["terl_raw_reward"] + 0.01 * info["terl_log_q"]
-        True
+        >>> info["terl_bonus_on"], reward == info["terl_raw_reward"]  # before the first update
+        (False, True)
         >>> round(info["terl_bits"] * -0.6931471805599453, 6) == round(info["terl_log_q"], 6)
         True
+        >>> for _ in range(1000):  # learning_starts transitions, then the model updates
+        ...     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        ...     if terminated or truncated:
+        ...         _ = env.reset()
+        >>> info["terl_bonus_on"], reward == info["terl_raw_reward"] + 0.01 * info["terl_log_q"]
+        (True, True)
     """
 
     def __init__(
@@ -146,6 +230,7 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
         self.trainer, self._flatten, self._normalize_action = make_trainer(
             env.observation_space, env.action_space, self.config
         )
+        warn_if_normalized(env)
         self._frozen = False
         self._zero_action = np.zeros(self._normalize_action.dim, dtype=np.float32)
         self._begin_episode(None)
@@ -210,6 +295,7 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
         next_flat = self._flatten(obs)
         next_ok = bool(np.isfinite(next_flat).all())
         alpha = self.trainer.alpha
+        bonus_on = self.trainer.bonus_on  # none before the first update, by default
 
         skipped = self._skip_reason(next_ok, raw_reward, normalized)
         log_q = bits = math.nan
@@ -223,7 +309,7 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
             if not math.isfinite(log_q):
                 skipped, log_q = SKIP_LOG_Q, math.nan
         if skipped is None:
-            bonus = alpha * log_q
+            bonus = alpha * log_q if bonus_on else 0.0
             bits = -log_q / LOG_2
             if not self._frozen and self.trainer.add(
                 self._flat_obs, normalized, next_flat, self._prev_action
@@ -248,6 +334,7 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
         info[INFO_BONUS] = bonus
         info[INFO_BITS] = bits
         info[INFO_ALPHA] = alpha
+        info[INFO_BONUS_ON] = bonus_on
         info[INFO_SKIPPED] = skipped
         terminated, truncated = bool(terminated), bool(truncated)
         if terminated or truncated:
@@ -297,7 +384,7 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
             self.trainer.model,
             self._flatten,
             self._normalize_action,
-            self.trainer.alpha,
+            self.trainer.bonus_weight,
             obs,
             action,
             next_obs,

@@ -28,6 +28,7 @@ from terl_wrappers.wrappers.trajectory_entropy import (
     INFO_ALPHA,
     INFO_BITS,
     INFO_BONUS,
+    INFO_BONUS_ON,
     INFO_EPISODE,
     INFO_LOG_Q,
     INFO_RAW_REWARD,
@@ -39,6 +40,7 @@ from terl_wrappers.wrappers.trajectory_entropy import (
     SKIP_REWARD,
     check_action_shape,
     make_trainer,
+    warn_if_normalized,
 )
 
 #: :data:`~terl_wrappers.wrappers.trajectory_entropy.INFO_SKIPPED` reason of a NEXT_STEP reset
@@ -55,7 +57,9 @@ class BatchScores:
         bonus: ``alpha * log q``, 0.0 where skipped.
         bits: ``-log2 q``, NaN where skipped.
         skipped: ``None`` or the reason the step was neither scored nor trained on (object array).
-        alpha: The weight the bonus used.
+        alpha: The weight alpha.
+        bonus_on: Whether the bonus was paid (not before the model's first update, unless
+            ``bonus_before_first_update``).
     """
 
     log_q: np.ndarray
@@ -63,6 +67,7 @@ class BatchScores:
     bits: np.ndarray
     skipped: np.ndarray
     alpha: float
+    bonus_on: bool
 
 
 class BatchedTrajectoryEntropy:
@@ -177,6 +182,7 @@ class BatchedTrajectoryEntropy:
                 skipped[failed] = reason
 
         alpha = self.trainer.alpha  # the weight of this step's bonus (updates may move it)
+        bonus_on = self.trainer.bonus_on  # none before the first update, by default
         fast = self.trainer.fast
         stale = np.flatnonzero(scorable & ~self._z_ok)
         encoder_input = next_flat if next_ok.all() else np.where(next_ok[:, None], next_flat, 0.0)
@@ -199,7 +205,8 @@ class BatchedTrajectoryEntropy:
                 bad = rows[~finite[rows]]
                 log_q[bad], skipped[bad], scorable[bad] = np.nan, SKIP_LOG_Q, False
                 rows = np.flatnonzero(scorable)
-            bonus[rows] = alpha * log_q[rows]
+            if bonus_on:
+                bonus[rows] = alpha * log_q[rows]
             row_action, row_prev = action[rows], self._prev_action[rows]
             if not self.frozen and rows.size:
                 updated = self.trainer.add_batch(
@@ -219,7 +226,7 @@ class BatchedTrajectoryEntropy:
         self._bits_sum[scorable] += bits[scorable]
         self._scored += scorable
         self._length += stepped
-        return BatchScores(log_q=log_q, bonus=bonus, bits=bits, skipped=skipped, alpha=alpha)
+        return BatchScores(log_q, bonus, bits, skipped, alpha, bonus_on)
 
     def episode_stats(self) -> dict[str, np.ndarray]:
         """Each row's current episode: raw and shaped return, mean bits per step, length."""
@@ -233,7 +240,12 @@ class BatchedTrajectoryEntropy:
     def relabel_bonus(self, *args: Any, **kwargs: Any) -> np.ndarray:
         """:func:`terl_wrappers.relabel.relabel_bonus` with this model, spaces and alpha."""
         return relabel_bonus(
-            self.trainer.model, self.flatten, self.normalize, self.trainer.alpha, *args, **kwargs
+            self.trainer.model,
+            self.flatten,
+            self.normalize,
+            self.trainer.bonus_weight,
+            *args,
+            **kwargs,
         )
 
 
@@ -398,8 +410,10 @@ class TrajectoryEntropyVectorWrapper(
         ... )
         >>> obs, info = envs.reset(seed=0)
         >>> obs, rewards, terminations, truncations, info = envs.step(envs.action_space.sample())
-        >>> bool((rewards == info["terl_raw_reward"] + 0.01 * info["terl_log_q"]).all())
+        >>> bool((rewards == info["terl_raw_reward"]).all())  # no bonus before the first update
         True
+        >>> bool(info["terl_bonus_on"].any()), info["terl_log_q"].shape  # log q is measured
+        (False, (4,))
     """
 
     def __init__(
@@ -416,6 +430,7 @@ class TrajectoryEntropyVectorWrapper(
             env.single_observation_space, env.single_action_space, config, env.num_envs
         )
         self._core = BatchedTrajectoryEntropy(self.trainer, flattener, normalizer, env.num_envs)
+        warn_if_normalized(env)
         # NEXT_STEP: rows whose next step is a reset step; DISABLED: rows awaiting reset().
         self._pending_reset = np.zeros(env.num_envs, dtype=bool)
         self._all_rows = np.ones(env.num_envs, dtype=bool)
@@ -468,6 +483,7 @@ class TrajectoryEntropyVectorWrapper(
             (INFO_BONUS, scores.bonus),
             (INFO_BITS, scores.bits),
             (INFO_ALPHA, np.full(self.num_envs, scores.alpha)),
+            (INFO_BONUS_ON, np.full(self.num_envs, scores.bonus_on)),
             (INFO_SKIPPED, scores.skipped),
         ):
             infos[key] = value
