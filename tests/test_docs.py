@@ -7,10 +7,10 @@ Three checks:
   notebook); its ``bash`` blocks run with ``bash -euo pipefail``, in the same order. They run in a
   fresh temporary folder holding symlinks to the repository's ``cleanrl_scripts/``,
   ``benchmarks/`` and ``examples/``, with this interpreter's ``python`` and ``terl`` first on
-  ``PATH``, ``MUJOCO_GL=egl``, ``MENAGERIE_ROOT`` passed on, a non-interactive matplotlib backend and
-  one OpenMP thread (for speed on a shared machine; it changes no result). Blocks in any other
-  language (``text``, ``console``, ``toml``, ...) are shown, not run. An HTML comment on the line
-  right before a block adjusts it:
+  ``PATH``, ``MUJOCO_GL=egl``, ``MENAGERIE_ROOT`` passed on, a non-interactive matplotlib
+  backend and one OpenMP thread (for speed on a shared machine; it changes no result). Blocks in
+  any other language (``text``, ``console``, ``toml``, ...) are shown, not run. An HTML comment
+  on the line right before a block adjusts it:
 
   - ``<!-- docs-test: skip -->``: the block is never run (``pip install``, a cluster address).
   - ``<!-- docs-test: replace "OLD" "NEW" ["OLD2" "NEW2" ...] -->``: text replacements applied
