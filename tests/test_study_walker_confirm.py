@@ -29,7 +29,12 @@ pytestmark = pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash
 
 def study(mode: str, out: Path, archive: Path, first: Path) -> str:
     path = f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"
-    env = {**os.environ, "CONFIRM_ARCHIVE": str(archive), "FIRST_STUDY_ARCHIVE": str(first)}
+    env = {
+        **os.environ,
+        "CONFIRM_ARCHIVE": str(archive),
+        "CONFIRM_SB3_ARCHIVE": str(archive.parent / "archive_sb3"),
+        "FIRST_STUDY_ARCHIVE": str(first),
+    }
     result = subprocess.run(
         ["bash", str(SCRIPT), mode, str(out)],
         env={**env, "PATH": path},
@@ -84,6 +89,21 @@ def test_restore_brings_the_first_studys_seeds_and_archive_then_archive_keeps_ne
     assert (archive / "logs" / f"{name}.log").read_text() == "log of a run in OUT\n"
     assert not (archive / "walker-walk__sac_terl_alpha0__seed4").exists()
     assert study("archive", out, archive, first) == ""
+
+    # The SB3 arm: its own archive, without SB3's own sac.zip, with the wrapper's model.
+    sb3_runs = out / "walker-confirm-sb3" / "runs"
+    name = "walker-walk__sb3_sac_terl__seed3"
+    finished_run(sb3_runs, out / "walker-confirm-sb3" / "logs", name, "an SB3 run")
+    for extra in ("sac.zip", "terl_model.pt"):
+        (sb3_runs / name / extra).write_text(extra)
+    assert study("archive", out, archive, first).startswith(f"archived {name} (")
+    kept = tmp_path / "archive_sb3" / name
+    assert sorted(p.name for p in kept.iterdir()) == sorted([*OUTPUTS, "terl_model.pt"])
+    fresh = tmp_path / "fresh"
+    printed = study("restore", fresh, archive, first)
+    assert f"restored walker-confirm-sb3/{name}" in printed
+    assert (fresh / "walker-confirm-sb3" / "runs" / name / "terl_model.pt").is_file()
+    assert len(list((fresh / "walker-confirm" / "runs").iterdir())) == 11
 
 
 def folder_size(folder: Path) -> str:
@@ -258,3 +278,17 @@ def test_the_committed_levels_count_the_unreached_lighter_level_twice():
     chosen = rule.choose_all(rule.kept_fractions(search))
     committed = json.loads((search.parent / "levels.json").read_text())
     assert [dataclasses.asdict(c) for c in chosen] == committed
+
+
+def test_the_sb3_arm_keeps_the_first_studys_settings_and_its_behaviour_before_warm_up():
+    first = load_sweep(REPO / "sweeps" / "study_walker_sb3.toml")
+    confirm = load_sweep(REPO / "sweeps" / "study_walker_confirm_sb3.toml")
+    old = {(r.method, r.seed): r.args for r in first.runs()}
+    for run in confirm.runs():
+        args = dict(run.args)
+        # The wrapper had no warm-up when the first study ran: the flag keeps that behaviour.
+        assert args.pop("bonus-before-first-update", True) is True
+        if run.seed <= 2:
+            assert old[(run.method, run.seed)] == args
+    assert sorted({r.seed for r in confirm.runs()}) == [1, 2, 3]
+    confirm.check_flags(REPO / "examples")  # sb3_study.py's parser takes every flag

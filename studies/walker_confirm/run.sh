@@ -9,91 +9,127 @@
 #   bash studies/walker_confirm/run.sh evaluate [OUT]  # the protocol on every policy (resumable)
 #   bash studies/walker_confirm/run.sh analyze [OUT]   # H1-H3 (primary.md) from the evaluation
 #
-# OUT defaults to ~/terl-study. The runs go to OUT/walker-confirm, two at a time, one torch
-# thread each, at nice 19, trained by a frozen copy (git archive) of the first study's commit
-# fa177b5, so that later edits of the working tree never reach running jobs and seeds 1-3 of
-# the first study (benchmarks/results/study_walker/walker/) are seeds of this one. Rerunning
-# `train` resumes: finished runs are skipped, interrupted ones continue from their checkpoints.
+# OUT defaults to ~/terl-study. The scripts' runs go to OUT/walker-confirm, two at a time, one
+# torch thread each, at nice 19, trained by a frozen copy (git archive) of the first study's
+# commit fa177b5, so that later edits of the working tree never reach running jobs and seeds 1-3
+# of the first study (benchmarks/results/study_walker/walker/) are seeds of this one. Then the
+# wrapper arm on SB3 (OUT/walker-confirm-sb3, commit 847b821). Rerunning `train` resumes:
+# finished runs are skipped, interrupted ones continue from their checkpoints.
 #
-# Archive: studies/walker_confirm/archive/RUN/ holds each new finished run (policy, final
-# evaluation trajectories, summary, TensorBoard log; not the checkpoint, which holds the replay
-# buffer), archive/logs/ its training log, with this machine's folders written as OUT, REPO, ~.
-# CONFIRM_ARCHIVE and FIRST_STUDY_ARCHIVE name other archive folders (the tests use them).
+# Archive: studies/walker_confirm/archive/RUN/ (archive_sb3/ for the SB3 arm) holds each new
+# finished run (policy, final evaluation trajectories, summary, TensorBoard log; not the
+# checkpoint, which holds the replay buffer), logs/ beside them its training log, with this
+# machine's folders written as OUT, REPO, ~. CONFIRM_ARCHIVE, CONFIRM_SB3_ARCHIVE and
+# FIRST_STUDY_ARCHIVE name other archive folders (the tests use them).
 set -euo pipefail
 # Functions, then one line that runs main: bash reads the whole file before it runs anything, so
 # editing it while a study trains (hours) cannot change what the running study does next.
 STUDY_COMMIT=fa177b5
+# The wrapper arm (SB3) is trained by the commit whose examples/sb3_study.py keeps the wrapper's
+# final model (terl_model.pt); sweeps/study_walker_confirm_sb3.toml says why.
+SB3_COMMIT=847b821
 repo=$(git -C "$(dirname "$0")" rev-parse --show-toplevel)
 archive=${CONFIRM_ARCHIVE:-$repo/studies/walker_confirm/archive}
+sb3_archive=${CONFIRM_SB3_ARCHIVE:-$repo/studies/walker_confirm/archive_sb3}
 first_archive=${FIRST_STUDY_ARCHIVE:-$repo/benchmarks/results/study_walker/walker}
-sweep_file=$repo/sweeps/study_walker_confirm.toml
 arms=(sac sac_terl sac_terl_alpha0)
 first_seeds=(1 2 3)
 
-archive_finished_runs() {
-  local out=$1 run name
-  for run in "$out/walker-confirm/runs"/*/; do
+# archive_sweep OUT SWEEP ARCHIVE [SKIP]: copy SWEEP's finished runs that neither ARCHIVE nor
+# SKIP holds into ARCHIVE (not the checkpoints, nor SB3's own sac.zip: the analysis reads
+# model.pt), with their training logs, this machine's folders scrubbed.
+archive_sweep() {
+  local out=$1 sweep=$2 into=$3 skip=${4:-/nonexistent} run name
+  for run in "$out/$sweep/runs"/*/; do
     [ -d "$run" ] || continue
     name=$(basename "$run")
     [ -f "$run/summary.json" ] || continue
-    [ -f "$archive/$name/summary.json" ] || [ -f "$first_archive/$name/summary.json" ] && continue
+    [ -f "$into/$name/summary.json" ] || [ -f "$skip/$name/summary.json" ] && continue
     # Copied beside, then renamed: an interrupted copy is never taken for a finished run.
-    mkdir -p "$archive/$name.partial" "$archive/logs"
-    find "$run" -maxdepth 1 -type f ! -name checkpoint.pt ! -name .lock \
-      -exec cp -p {} "$archive/$name.partial/" \;
-    cp -p "$out/walker-confirm/logs/$name.log" "$archive/logs/"
+    mkdir -p "$into/$name.partial" "$into/logs"
+    find "$run" -maxdepth 1 -type f ! -name checkpoint.pt ! -name .lock ! -name sac.zip \
+      -exec cp -p {} "$into/$name.partial/" \;
+    cp -p "$out/$sweep/logs/$name.log" "$into/logs/"
     # No path of this machine goes into the repository.
     python "$repo/benchmarks/scrub_paths.py" --replace "$out=OUT" --replace "$repo=REPO" \
-      --replace "$HOME=~" "$archive/$name.partial"/* "$archive/logs/$name.log"
-    rm -rf "${archive:?}/$name"
-    mv "$archive/$name.partial" "$archive/$name"
-    echo "archived $name ($(du -sh "$archive/$name" | cut -f1))"
+      --replace "$HOME=~" "$into/$name.partial"/* "$into/logs/$name.log"
+    rm -rf "${into:?}/$name"
+    mv "$into/$name.partial" "$into/$name"
+    echo "archived $name ($(du -sh "$into/$name" | cut -f1))"
   done
 }
 
+archive_finished_runs() {
+  archive_sweep "$1" walker-confirm "$archive" "$first_archive"
+  archive_sweep "$1" walker-confirm-sb3 "$sb3_archive"
+}
+
+# restore_run RUN LOGS OUT SWEEP: copy an archived run into OUT/SWEEP unless it is there.
 restore_run() {
-  local from=$1 logs=$2 out=$3 name target
+  local from=$1 logs=$2 out=$3 sweep=$4 name target
   name=$(basename "$from")
-  target="$out/walker-confirm/runs/$name"
+  target="$out/$sweep/runs/$name"
   [ -f "$from/summary.json" ] && [ ! -f "$target/summary.json" ] || return 0
   rm -rf "$target"
-  mkdir -p "$target" "$out/walker-confirm/logs"
+  mkdir -p "$target" "$out/$sweep/logs"
   cp -pR "$from/." "$target/"
-  [ -f "$out/walker-confirm/logs/$name.log" ] || cp -p "$logs/$name.log" "$out/walker-confirm/logs/"
-  echo "restored $name"
+  [ -f "$out/$sweep/logs/$name.log" ] || cp -p "$logs/$name.log" "$out/$sweep/logs/"
+  echo "restored $sweep/$name"
 }
 
 restore_archived_runs() {
   local out=$1 arm seed run
-  # The first study's seeds 1-3 of the three arms, then this study's own archive.
+  # The first study's seeds 1-3 of the three arms, then this study's own archives.
   for arm in "${arms[@]}"; do
     for seed in "${first_seeds[@]}"; do
-      restore_run "$first_archive/walker-walk__${arm}__seed$seed" "$first_archive/logs" "$out"
+      restore_run "$first_archive/walker-walk__${arm}__seed$seed" "$first_archive/logs" "$out" \
+        walker-confirm
     done
   done
-  for run in "$archive"/*/; do
+  for run in "$archive"/*/ "$sb3_archive"/*/; do
     [ -d "$run" ] && [ "$(basename "$run")" != logs ] && [[ "$run" != *.partial/ ]] || continue
-    restore_run "${run%/}" "$archive/logs" "$out"
+    if [[ "$run" == "$sb3_archive"/* ]]; then
+      restore_run "${run%/}" "$sb3_archive/logs" "$out" walker-confirm-sb3
+    else
+      restore_run "${run%/}" "$archive/logs" "$out" walker-confirm
+    fi
   done
 }
 
-train() {
-  local out=$1 sha code
-  restore_archived_runs "$out"
-  sha=$(git -C "$repo" rev-parse --short "$STUDY_COMMIT")
-  code="$out/code-$sha"
+# frozen_code OUT COMMIT: a git archive of COMMIT in OUT (made once), printed.
+frozen_code() {
+  local sha code
+  sha=$(git -C "$repo" rev-parse --short "$2")
+  code="$1/code-$sha"
   if [ ! -d "$code" ]; then
     mkdir -p "$code.partial"
     git -C "$repo" archive "$sha" | tar -x -C "$code.partial"
     mv "$code.partial" "$code"
   fi
-  # The sweep file is copied once, so that an edit in the repository cannot reach this study.
-  [ -f "$out/study_walker_confirm.toml" ] || cp "$sweep_file" "$out/study_walker_confirm.toml"
-  cd "$code"
-  export PYTHONPATH="$code" MUJOCO_GL="${MUJOCO_GL:-egl}"
-  nice -n 19 python -c "from terl_wrappers.cli import main; raise SystemExit(main())" \
-    sweep run "$out/study_walker_confirm.toml" --output-dir "$out/walker-confirm" \
-    --scripts-dir "$code/cleanrl_scripts" --jobs 2 --no-progress
+  echo "$code"
+}
+
+# sweep_with OUT COMMIT SWEEP_FILE SWEEP SCRIPTS: train a sweep with COMMIT's code. The sweep
+# file is copied once, so that an edit in the repository cannot reach a running study.
+sweep_with() {
+  local out=$1 code file
+  code=$(frozen_code "$out" "$2")
+  file="$out/$(basename "$3")"
+  [ -f "$file" ] || cp "$3" "$file"
+  (
+    cd "$code"
+    export PYTHONPATH="$code" MUJOCO_GL="${MUJOCO_GL:-egl}"
+    nice -n 19 python -c "from terl_wrappers.cli import main; raise SystemExit(main())" \
+      sweep run "$file" --output-dir "$out/$4" --scripts-dir "$code/$5" --jobs 2 --no-progress
+  )
+}
+
+train() {
+  restore_archived_runs "$1"
+  sweep_with "$1" "$STUDY_COMMIT" "$repo/sweeps/study_walker_confirm.toml" walker-confirm \
+    cleanrl_scripts
+  sweep_with "$1" "$SB3_COMMIT" "$repo/sweeps/study_walker_confirm_sb3.toml" walker-confirm-sb3 \
+    examples
 }
 
 # The pre-registered search: the first study's SAC seeds 1-3 at the search grids, 10 episodes
@@ -116,11 +152,15 @@ levels() {
 # reset seeds 0-29; 30 rolled-out trajectories for bzip2. Resumable: terl evaluate keeps what
 # it has and evaluates the missing blocks.
 evaluate() {
-  local out=$1 folder=$1/evaluation runs
+  local out=$1 folder=$1/evaluation runs run
   restore_archived_runs "$out" >/dev/null
   mkdir -p "$folder"
   git -C "$repo" rev-parse HEAD >"$folder/commit.txt"
   runs=("$out"/walker-confirm/runs/*/ "$first_archive"/walker-walk__sac_terl_strong__seed*/)
+  # The SB3 arm, once trained (exploratory).
+  for run in "$out"/walker-confirm-sb3/runs/*/; do
+    [ -f "$run/summary.json" ] && runs+=("$run")
+  done
   MUJOCO_GL="${MUJOCO_GL:-egl}" nice -n 19 terl evaluate "${runs[@]}" \
     --mass-scales 0.2 0.46 0.5 0.75 1.25 1.3 1.5 1.8 \
     --action-sigmas 0.05 0.1 0.15 0.2 0.25 0.3 0.52 0.72 0.96 \
