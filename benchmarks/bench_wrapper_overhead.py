@@ -72,7 +72,9 @@ def main() -> None:
     training.reset(seed=0)
     warmup = training.trainer.training.learning_starts
     for _ in range(warmup):
-        training.step(rng.uniform(-1, 1, shape))
+        _, _, terminated, truncated, _ = training.step(rng.uniform(-1, 1, shape))
+        if terminated or truncated:
+            training.reset()
     bare.reset(seed=0)
     # Alternate blocks of 100 steps so that machine noise hits both alike.
     spent_train = spent_bare = 0.0
