@@ -371,10 +371,12 @@ class TrajectoryEntropyVectorWrapper(
       stepping one before that raises :class:`gymnasium.error.ResetNeeded`.
 
     ``info`` holds, batched with Gymnasium's ``_key`` masks, ``terl_raw_reward``,
-    ``terl_log_q``, ``terl_bonus``, ``terl_bits`` (float64 arrays) and ``terl_skipped`` (object
-    array of ``None`` or a reason); when sub-environments finish, ``info["terl_episode"]`` has
-    arrays ``raw_return``, ``shaped_return``, ``bits_per_step``, ``length``, valid where
-    ``info["_terl_episode"]``.
+    ``terl_log_q``, ``terl_bonus``, ``terl_bits``, ``terl_alpha`` (float64 arrays),
+    ``terl_bonus_on`` (bool array: ``False`` before the shared model's first update, when no
+    bonus is paid, unless ``bonus_before_first_update``) and ``terl_skipped`` (object array of
+    ``None`` or a reason); when sub-environments finish, ``info["terl_episode"]`` has arrays
+    ``raw_return``, ``shaped_return``, ``bits_per_step``, ``length``, valid where
+    ``info["_terl_episode"]`` (:func:`terl_wrappers.episodes.finished_episodes` reads them).
 
     Training: ``learning_starts``, ``batch_size`` and ``buffer_size`` count pooled transitions;
     ``train_every`` counts *vector* steps. With the default 8 the shared model gets as many
