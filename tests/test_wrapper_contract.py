@@ -95,3 +95,50 @@ def test_make_terl_vec_env_gives_each_sub_environment_its_own_seed():
     first.step(np.zeros((3, 1), np.float32))
     with pytest.raises(ValueError, match="n_envs must be a positive int"):
         make_terl_vec_env(pendulum, n_envs=0)
+
+
+def terl_walker(env_id: str, seed: int = 0):
+    from terl_wrappers import make_env
+
+    inner = make_env(env_id) if env_id.startswith("dm_control/") else gym.make(env_id)
+    return TrajectoryEntropyWrapper(inner, alpha=0.01, seed=seed, bonus_before_first_update=True)
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "pickle"])
+@pytest.mark.parametrize("env_id", ["Walker2d-v5", "dm_control/walker-walk-v0"])
+def test_terl_wrappers_on_real_tasks_copy_and_pickle_without_touching_the_original(env_id, how):
+    import copy
+    import pickle
+
+    if how == "pickle" and env_id.startswith("dm_control/"):
+        pytest.skip("make_env's FlattenObservation holds a lambda; the DMC case is deepcopy")
+    original = terl_walker(env_id)
+    before = [p.detach().clone() for p in original.model.parameters()]
+    duplicate = (
+        copy.deepcopy(original) if how == "deepcopy" else pickle.loads(pickle.dumps(original))
+    )
+    scores = []
+    for env in (original, duplicate):
+        env.reset(seed=3)
+        rng = np.random.default_rng(0)
+        steps = [env.step(rng.uniform(-1, 1, env.action_space.shape))[-1] for _ in range(5)]
+        scores.append([info["terl_log_q"] for info in steps])
+    assert scores[0] == scores[1]  # the copy scores as the original does
+    for p in duplicate.model.parameters():  # changing the copy's model leaves the original's
+        p.data.add_(1.0)
+    assert all(torch.equal(a, b) for a, b in zip(before, original.model.parameters(), strict=True))
+
+
+def test_terl_wrappers_run_inside_async_vector_env():
+    envs = gym.vector.AsyncVectorEnv(
+        [lambda i=i: terl_walker("Walker2d-v5", seed=i) for i in range(2)], context="spawn"
+    )
+    try:
+        envs.reset(seed=0)
+        *_, infos = envs.step(np.zeros((2, 6), np.float32))
+        assert np.isfinite(infos["terl_log_q"]).all() and infos["_terl_log_q"].all()
+        # Each sub-environment scored its own step in its own process (other reset seeds and
+        # model seeds: other scores).
+        assert infos["terl_log_q"][0] != infos["terl_log_q"][1]
+    finally:
+        envs.close()
