@@ -110,6 +110,7 @@ nav:
       - Stable-Baselines3: tutorials/stable_baselines3.md
       - Vector environments: tutorials/vectorized.md
       - PPO, and where the wrapper goes: tutorials/ppo.md
+      - Your own agent (SB3 or any callable): tutorials/any_policy.md
       - The H1 walk task: tutorials/h1_walk.md
       - Sweeps, locally and on Ray: tutorials/sweeps.md
   - Guides:

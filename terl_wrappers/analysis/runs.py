@@ -291,8 +291,12 @@ def observation_size(policy: torch.nn.Module) -> int | None:
     """The size of the flat observation a :class:`~terl_wrappers.rl.Policy` takes.
 
     That is the input of its encoder's first linear layer, or of its actor's without an
-    encoder; ``None`` if it has no linear layer.
+    encoder; ``None`` if it has no linear layer. A policy that is no torch module (e.g. a
+    :class:`~terl_wrappers.rl.external.CallablePolicy`) says it with ``observation_dim``, or
+    ``None`` if it does not know.
     """
+    if not isinstance(policy, torch.nn.Module):
+        return getattr(policy, "observation_dim", None)
     encoder = getattr(policy, "encoder", None)
     first = encoder if encoder is not None and not isinstance(encoder, torch.nn.Identity) else None
     for module in (first or getattr(policy, "actor", policy)).modules():
@@ -322,7 +326,9 @@ def check_policy_fits(
         ValueError: If the sizes differ, naming the file, both tasks and the sizes.
     """
     wants_obs = observation_size(policy)
-    wants_action = getattr(getattr(policy, "actor", None), "config", {}).get("action_dim")
+    wants_action = getattr(getattr(policy, "actor", None), "config", {}).get(
+        "action_dim", getattr(policy, "action_dim", None)
+    )
     has_obs = gym.spaces.flatdim(env.observation_space)
     has_action = gym.spaces.flatdim(env.action_space)
     differ = []

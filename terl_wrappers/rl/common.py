@@ -22,6 +22,7 @@ from terl_wrappers.entropy_model import EntropyModelConfig
 from terl_wrappers.io import atomic_torch_save, atomic_write, atomic_write_text, load_torch_file
 from terl_wrappers.layers import mlp, mlp_forward_numpy, mlp_views, squash_log_std
 from terl_wrappers.rl.args import SACArgs
+from terl_wrappers.rl.external import EXTERNAL_FORMAT
 from terl_wrappers.rl.networks import GaussianEncoder, SquashedGaussianActor
 from terl_wrappers.rl.replay import ReplayBuffer
 from terl_wrappers.spaces import ActionNormalizer
@@ -182,7 +183,10 @@ def build_encoder(spec: dict[str, Any]) -> nn.Module:
 
 
 def load_policy(path: str | os.PathLike[str]) -> tuple[Policy, dict[str, Any]]:
-    """Rebuild a policy saved by any of the project's scripts.
+    """Rebuild a policy saved by any of the project's scripts, or imported from another library.
+
+    A ``model.pt`` of :data:`~terl_wrappers.rl.external.EXTERNAL_FORMAT` (``terl import-sb3``)
+    gives a :class:`~terl_wrappers.rl.external.CallablePolicy` with the same ``act``.
 
     Returns:
         The policy (in eval mode, on the CPU) and the file's metadata (algorithm, env_id, extra).
@@ -193,6 +197,11 @@ def load_policy(path: str | os.PathLike[str]) -> tuple[Policy, dict[str, Any]]:
             version (:data:`POLICY_VERSION` is the one read).
     """
     state = load_torch_file(path, what="policy file")
+    if isinstance(state, dict) and state.get("format") == EXTERNAL_FORMAT:
+        # A run imported from another library (terl import-sb3): model.pt points at its file.
+        from terl_wrappers.rl.external import load_external_policy
+
+        return load_external_policy(Path(path), state)
     if not isinstance(state, dict) or state.get("format") != POLICY_FORMAT:
         holds = "" if isinstance(state, dict) else f": it holds a {type(state).__name__}"
         raise ValueError(
