@@ -65,32 +65,44 @@ class _SkippedRuns:
 def _add_evaluate(sub: argparse._SubParsersAction, arguments: bool) -> None:
     p = sub.add_parser(
         "evaluate",
-        help="zero-shot robustness of trained policies under mass change and noise",
+        help="zero-shot robustness of trained policies under physics changes, pushes and faults",
         formatter_class=_formatter,
         description=(
             "Evaluate each run's model.pt (deterministic actions) without perturbation and under\n"
             "every level of the chosen perturbations, --episodes episodes per level, and append\n"
             "one row per episode to a CSV:\n\n"
             "  run,task,method,seed,perturbation,level,episode,return,length\n\n"
-            "perturbation is none (level 0.0), mass (level = mass scale), action_noise or\n"
-            "obs_noise (level = sigma). Finished (run, perturbation, level) blocks are written\n"
-            "as they complete: rerunning the same command after an interruption skips them.\n"
-            "Episode i of every block is reset with seed --seed + i. The CSV's settings\n"
-            "(--seed, --max-episode-steps, --env-id, --stochastic) and a hash of each model.pt\n"
-            "are kept in <csv>.settings.json: a rerun with other settings is refused, and a run\n"
-            "trained again is evaluated again. A run whose model.pt cannot be read is reported\n"
-            "and skipped (exit status 1 at the end)."
+            "perturbation is none (level 0.0) or one of (identity level in brackets):\n"
+            # Only for `terl evaluate --help`: the registry's import pulls in the analysis.
+            + (_perturbation_lines() if arguments else "")
+            + "\n--grid picks the levels: paper (the default: mass, action_noise, obs_noise at\n"
+            "the paper's levels) or stress (every perturbation at an easy, a medium and a hard\n"
+            "level, where a walking SAC policy loses about 10%, 30% and 50% of its return).\n"
+            "--perturbations picks some of the grid's; --mass-scales, --action-sigmas,\n"
+            "--obs-sigmas and --levels NAME=L1,L2 give a perturbation other levels.\n\n"
+            "Finished (run, perturbation, level) blocks are written as they complete:\n"
+            "rerunning the same command after an interruption skips them. Episode i of every\n"
+            "block is reset with seed --seed + i, which also seeds the random perturbations.\n"
+            "The CSV's settings (--seed, --max-episode-steps, --env-id, --stochastic), each\n"
+            "perturbation's definition and a hash of each model.pt are kept in\n"
+            "<csv>.settings.json: a rerun with other settings is refused, and a run trained\n"
+            "again is evaluated again. A run whose model.pt cannot be read is reported and\n"
+            "skipped (exit status 1 at the end)."
         ),
         epilog=(
             "examples:\n"
             "  terl evaluate runs/ -o results/robustness.csv             # the paper's protocol\n"
+            "  terl evaluate runs/ --grid stress -o results/stress.csv   # every perturbation\n"
             "  terl evaluate runs/ --perturbations mass --mass-scales 0.5 2 --episodes 5\n"
+            "  terl evaluate runs/ --perturbations friction delay --levels friction=0.5,0.2 \\\n"
+            "      --levels delay=1,3 --episodes 5\n"
             "next: terl tables --robustness results/robustness.csv; "
             "terl plot robustness results/robustness.csv"
         ),
     )
     if not arguments:
         return
+    from terl_wrappers.analysis.perturbations import GRIDS, PERTURBATIONS
     from terl_wrappers.analysis.robustness import (
         ACTION_NOISE_SIGMAS,
         MASS_SCALES,
@@ -103,12 +115,25 @@ def _add_evaluate(sub: argparse._SubParsersAction, arguments: bool) -> None:
         "-o", "--output", default="robustness.csv", help="the CSV (default: %(default)s)"
     )
     p.add_argument(
+        "--grid",
+        choices=tuple(GRIDS),
+        default="paper",
+        help="the levels: paper (the paper's 3 perturbations) or stress (all, easy/medium/hard)",
+    )
+    p.add_argument(
         "--perturbations",
         nargs="+",
-        choices=("mass", "action_noise", "obs_noise"),
-        default=["mass", "action_noise", "obs_noise"],
+        choices=tuple(PERTURBATIONS),
         metavar="NAME",
-        help="mass, action_noise and/or obs_noise (default: all three)",
+        help="some perturbations (default: every one of --grid): " + ", ".join(PERTURBATIONS),
+    )
+    p.add_argument(
+        "--levels",
+        action="append",
+        type=_levels_arg,
+        default=[],
+        metavar="NAME=L1,L2",
+        help="levels of one perturbation instead of the grid's (repeatable), e.g. push=0.5,1",
     )
     fmt = " ".join(f"{v:g}" for v in MASS_SCALES)
     p.add_argument(
@@ -148,15 +173,78 @@ def _add_evaluate(sub: argparse._SubParsersAction, arguments: bool) -> None:
     p.set_defaults(handler=_evaluate)
 
 
-def _evaluate(args: argparse.Namespace) -> int:
-    from terl_wrappers.analysis.robustness import PAPER_GRIDS, evaluate_robustness, read_results
+def _perturbation_lines() -> str:
+    """The help's list of perturbations: name, identity level and what the level is."""
+    from terl_wrappers.analysis.perturbations import PERTURBATIONS
 
-    custom = {
-        "mass": args.mass_scales,
-        "action_noise": args.action_sigmas,
-        "obs_noise": args.obs_sigmas,
-    }
-    grids = {name: custom[name] or PAPER_GRIDS[name] for name in args.perturbations}
+    return "".join(
+        f"  {name:<18} ({p.identity:g}) {p.definition.replace(', seed=reset seed', '')}\n"
+        for name, p in PERTURBATIONS.items()
+    )
+
+
+def _levels_arg(text: str) -> tuple[str, tuple[float, ...]]:
+    """``NAME=L1,L2,...`` of --levels, as ``(name, levels)``."""
+    name, sep, values = text.partition("=")
+    try:
+        levels = tuple(float(v) for v in values.split(",") if v.strip())
+    except ValueError:
+        levels = ()
+    if not sep or not name or not levels:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not NAME=LEVELS (e.g. friction=0.5,0.2: a perturbation and its "
+            "levels, comma-separated numbers)"
+        )
+    return name.strip(), levels
+
+
+def _evaluation_grid(args: argparse.Namespace) -> dict[str, tuple[float, ...]]:
+    """Perturbation -> levels from --grid, --perturbations and the explicit level flags."""
+    from terl_wrappers.analysis.perturbations import PERTURBATIONS, grid_levels
+
+    grid = grid_levels(args.grid)
+    explicit: dict[str, tuple[float, ...]] = {}
+    for flag, name, levels in (
+        ("--mass-scales", "mass", args.mass_scales),
+        ("--action-sigmas", "action_noise", args.action_sigmas),
+        ("--obs-sigmas", "obs_noise", args.obs_sigmas),
+        *(("--levels", name, levels) for name, levels in args.levels),
+    ):
+        if levels is None:
+            continue
+        if name not in PERTURBATIONS:
+            raise ValueError(
+                f"--levels {name}=...: unknown perturbation {name!r}; known: "
+                + ", ".join(PERTURBATIONS)
+            )
+        if name in explicit:
+            raise ValueError(f"{flag}: the levels of {name} are given twice; give them once")
+        explicit[name] = tuple(levels)
+    names = args.perturbations if args.perturbations is not None else list(grid)
+    left_out = [name for name in explicit if name not in names]
+    if left_out:
+        among = (
+            "--perturbations leaves out"
+            if args.perturbations is not None
+            else f"the {args.grid} grid does not evaluate ({', '.join(grid)})"
+        )
+        raise ValueError(
+            f"levels are given for {', '.join(left_out)}, which {among}: name "
+            f"{'it' if len(left_out) == 1 else 'them'} in --perturbations (or drop the levels)"
+        )
+    missing = [name for name in names if name not in explicit and name not in grid]
+    if missing:
+        raise ValueError(
+            f"the {args.grid} grid has no levels for {', '.join(missing)}: give them with "
+            f"--levels {missing[0]}=L1,L2, or use --grid stress"
+        )
+    return {name: explicit.get(name) or grid[name] for name in dict.fromkeys(names)}
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from terl_wrappers.analysis.robustness import evaluate_robustness, read_results
+
+    grids = _evaluation_grid(args)
     skipped = _SkippedRuns("evaluate")
     path = evaluate_robustness(
         args.runs,
@@ -286,6 +374,49 @@ def _smoothness(args: argparse.Namespace) -> int:
     return skipped.exit_status()
 
 
+def _add_import_sb3(sub: argparse._SubParsersAction, arguments: bool) -> None:
+    p = sub.add_parser(
+        "import-sb3",
+        help="make a run folder of a Stable-Baselines3 model, for every terl command",
+        formatter_class=_formatter,
+        description=(
+            "Copy an SB3 model file (SAC, TD3, DDPG, PPO, A2C; saved with model.save) into a\n"
+            "run folder OUTPUT/<task>__<method>__seed<seed>/ that terl evaluate, compress,\n"
+            "predictability, smoothness, tables and video read like the scripts' runs: the\n"
+            "model, a model.pt pointing at it, and a final evaluation of --eval-episodes\n"
+            "deterministic episodes (eval_trajectories.npz, summary.json). Needs the sb3 extra."
+        ),
+        epilog=(
+            "example:\n  terl import-sb3 my_sac.zip --env-id dm_control/walker-walk-v0 "
+            "--method my_sac --seed 1 -o runs/\nnext: terl evaluate runs/ -o robustness.csv"
+        ),
+    )
+    if not arguments:
+        return
+    p.add_argument("model", help="the SB3 model file (.zip)")
+    p.add_argument("--env-id", required=True, help="the task it was trained on")
+    p.add_argument("--method", required=True, help="its name in tables (e.g. my_sac)")
+    p.add_argument("--seed", type=int, required=True, help="its training seed (a run per seed)")
+    p.add_argument("-o", "--output", default="runs", help="folder of run folders (%(default)s)")
+    p.add_argument("--eval-episodes", type=int, default=10, help="final evaluation (10)")
+    p.set_defaults(handler=_import_sb3)
+
+
+def _import_sb3(args: argparse.Namespace) -> int:
+    from terl_wrappers.rl.external import import_sb3_run
+
+    folder = import_sb3_run(
+        args.model,
+        args.env_id,
+        args.output,
+        method=args.method,
+        seed=args.seed,
+        eval_episodes=args.eval_episodes,
+    )
+    print(f"{folder}: {args.model} as run {folder.name}")
+    return 0
+
+
 def _add_predictability(sub: argparse._SubParsersAction, arguments: bool) -> None:
     p = sub.add_parser(
         "predictability",
@@ -340,7 +471,7 @@ def _predictability(args: argparse.Namespace) -> int:
 def _add_plot(sub: argparse._SubParsersAction, arguments: bool) -> None:
     p = sub.add_parser(
         "plot",
-        help="figures: learning curves, robustness, action trajectories, compression",
+        help="figures: learning curves, robustness, action trajectories, compression, smoothness",
         formatter_class=_formatter,
         description=(
             "Draw one of the paper's figures. Each writes -o/--output with every suffix of\n"
@@ -351,7 +482,8 @@ def _add_plot(sub: argparse._SubParsersAction, arguments: bool) -> None:
             "  terl plot learning runs/ -o figures/learning_curves\n"
             "  terl plot robustness results/robustness.csv -o figures/robustness\n"
             "  terl plot actions runs/walker-walk__* -o figures/actions_walker --steps 200\n"
-            "  terl plot compression results/compression.csv -o figures/compression"
+            "  terl plot compression results/compression.csv -o figures/compression\n"
+            "  terl plot smoothness results/smoothness.csv -o figures/smoothness"
         ),
     )
     if not arguments:
@@ -416,6 +548,22 @@ def _add_plot(sub: argparse._SubParsersAction, arguments: bool) -> None:
     common(q, "compression")
     q.set_defaults(handler=_plot_compression)
 
+    q = kinds.add_parser(
+        "smoothness",
+        help="smoothness measures of the evaluation actions per method (bars, 90%% CI)",
+        formatter_class=_formatter,
+        description=(
+            "One panel per measure (CAPS, mean |delta a|, jerk, high-frequency share, bytes per\n"
+            "step, periodicity), bars per method grouped by task: the mean over runs of each\n"
+            "run's mean over its episodes, whiskers the 90% CI over runs. Input: a CSV of\n"
+            "terl smoothness."
+        ),
+    )
+    q.add_argument("results", help="smoothness CSV written by terl smoothness")
+    q.add_argument("--metrics", nargs="+", metavar="NAME", help="some measures (default: all)")
+    common(q, "smoothness")
+    q.set_defaults(handler=_plot_smoothness)
+
 
 def _print_paths(paths: Sequence[Path]) -> int:
     for path in paths:
@@ -457,22 +605,33 @@ def _plot_compression(args: argparse.Namespace) -> int:
     return _print_paths(plot_compression(args.results, args.output, formats=args.formats))
 
 
+def _plot_smoothness(args: argparse.Namespace) -> int:
+    from terl_wrappers.analysis.plots import plot_smoothness
+
+    paths = plot_smoothness(args.results, args.output, metrics=args.metrics, formats=args.formats)
+    return _print_paths(paths)
+
+
 def _add_tables(sub: argparse._SubParsersAction, arguments: bool) -> None:
     p = sub.add_parser(
         "tables",
-        help="Markdown tables: scores, performance kept, compressibility",
+        help="Markdown tables: scores, performance kept, compressibility, smoothness",
         formatter_class=_formatter,
         description=(
             "Write every table the inputs allow into one Markdown file:\n"
             "  --runs         scores: final evaluation return (summary.json), mean ± 90% CI\n"
             "                 over seeds (Student t), best per task in bold;\n"
-            "  --robustness   performance kept under mass change, action noise and observation\n"
-            "                 noise, in % of the unperturbed return (and scores, without --runs);\n"
-            "  --compression  normalized compressed trajectory size per task and on average."
+            "  --robustness   performance kept under each perturbation the CSV holds (mass\n"
+            "                 change, action noise, ...), in % of the unperturbed return (and\n"
+            "                 scores, without --runs);\n"
+            "  --compression  normalized compressed trajectory size per task and on average;\n"
+            "  --smoothness   each smoothness measure (terl smoothness) per task and method,\n"
+            "                 mean over runs ± 90% CI (Student t)."
         ),
         epilog=(
             "example:\n  terl tables --runs runs/ --robustness results/robustness.csv "
-            "--compression results/compression.csv -o results/tables.md"
+            "--compression results/compression.csv \\\n"
+            "      --smoothness results/smoothness.csv -o results/tables.md"
         ),
     )
     if not arguments:
@@ -480,6 +639,7 @@ def _add_tables(sub: argparse._SubParsersAction, arguments: bool) -> None:
     p.add_argument("--runs", nargs="+", help=_RUNS_HELP + " (each needs summary.json)")
     p.add_argument("--robustness", help="robustness CSV written by terl evaluate")
     p.add_argument("--compression", help="compression CSV written by terl compress")
+    p.add_argument("--smoothness", help="smoothness CSV written by terl smoothness")
     p.add_argument("-o", "--output", default="tables.md", help="Markdown file (%(default)s)")
     p.add_argument(
         "--pooled",
@@ -493,14 +653,16 @@ def _add_tables(sub: argparse._SubParsersAction, arguments: bool) -> None:
 def _tables(args: argparse.Namespace) -> int:
     from terl_wrappers.analysis.tables import write_tables
 
-    if args.runs is None and args.robustness is None and args.compression is None:
-        raise ValueError("give at least one of --runs, --robustness, --compression")
+    inputs = (args.runs, args.robustness, args.compression, args.smoothness)
+    if all(given is None for given in inputs):
+        raise ValueError("give at least one of --runs, --robustness, --compression, --smoothness")
     path = write_tables(
         args.output,
         robustness=args.robustness,
         runs=args.runs,
         compression=args.compression,
         pooled=args.pooled,
+        smoothness=args.smoothness,
     )
     if args.print:
         print(path.read_text())
@@ -934,6 +1096,7 @@ _COMMANDS: dict[str, Callable[[argparse._SubParsersAction, bool], None]] = {
     "tables": _add_tables,
     "predictability": _add_predictability,
     "smoothness": _add_smoothness,
+    "import-sb3": _add_import_sb3,
     "compare": _add_compare,
     "video": _add_video,
     "sweep": _add_sweep,
@@ -959,13 +1122,17 @@ def build_parser(commands: Collection[str] | None = None) -> argparse.ArgumentPa
         epilog=(
             "the whole chain on a folder of runs:\n"
             "  terl evaluate runs/ -o results/robustness.csv\n"
+            "  terl evaluate runs/ --grid stress -o results/stress.csv  # every perturbation\n"
             "  terl compress runs/ -o results/compression.csv\n"
             "  terl predictability runs/ -o results/predictability.csv\n"
+            "  terl smoothness runs/ -o results/smoothness.csv\n"
             "  terl tables --runs runs/ --robustness results/robustness.csv "
-            "--compression results/compression.csv -o results/tables.md\n"
+            "--compression results/compression.csv --smoothness results/smoothness.csv "
+            "-o results/tables.md\n"
             "  terl compare --robustness results/robustness.csv --method sac_terl --baseline sac\n"
             "  terl plot learning runs/ -o figures/learning_curves\n"
             "  terl plot robustness results/robustness.csv -o figures/robustness\n"
+            "  terl plot smoothness results/smoothness.csv -o figures/smoothness\n"
             "  terl video runs/walker-walk__sac_terl__seed1 -o figures/terl_walker.mp4\n"
             "a whole grid, trained and reported (the sweep file names methods, tasks, seeds):\n"
             "  terl sweep run sweeps/small.toml && terl sweep report sweeps/small.toml\n"
@@ -992,7 +1159,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         return int(args.handler(args))
-    except (FileNotFoundError, ValueError, SweepError) as err:
+    except (FileNotFoundError, FileExistsError, ValueError, SweepError) as err:
         print(f"terl {args.command}: error: {err}", file=sys.stderr)
         return EXIT_USAGE
 

@@ -520,3 +520,72 @@ def test_terl_help_and_the_package_start_without_torch_and_choose_mujoco_gl():
     assert lines[-2] == "[]"  # terl --help, too, imports none of them
     assert lines[-1] == "[]"  # and every public name is there, imported on first use
     assert "usage: terl" in result.stdout
+
+
+def test_evaluate_a_named_grid_with_levels_of_its_own(runs, tmp_path, capsys):
+    from terl_wrappers.analysis.perturbations import STRESS_GRIDS
+
+    out = tmp_path / "stress.csv"
+    run = str(runs / "cheetah-run__sac__seed1")
+    common = ["-o", str(out), "--episodes", "1", "--max-episode-steps", "5", "--no-progress"]
+    args = ["evaluate", run, "--grid", "stress", "--perturbations", "delay", "push", "mass"]
+    assert main([*args, "--levels", "push=0.5,1", "--mass-scales", "2", *common]) == 0
+    blocks = {(r.perturbation, r.level) for r in read_results(out)}
+    assert blocks == {
+        ("none", 0.0),
+        *(("delay", level) for level in STRESS_GRIDS["delay"]),
+        ("push", 0.5),
+        ("push", 1.0),
+        ("mass", 2.0),
+    }
+    capsys.readouterr()
+    for extra, said in (
+        (["--perturbations", "friction"], "the paper grid has no levels for friction"),
+        (["--levels", "friction=0.5"], "levels are given for friction, which the paper grid"),
+        (
+            ["--perturbations", "mass", "--levels", "delay=1"],
+            "levels are given for delay, which --perturbations leaves out",
+        ),
+        (["--levels", "wind=1"], "unknown perturbation 'wind'"),
+        (["--levels", "mass=2", "--mass-scales", "3"], "the levels of mass are given twice"),
+        (
+            ["--perturbations", "delay", "--levels", "delay=2.5"],
+            "delay level 2.5 must be a whole number",
+        ),
+    ):
+        assert main(["evaluate", run, *extra, *common]) == 2, extra
+        assert said in capsys.readouterr().err, extra
+    with pytest.raises(SystemExit) as exit_info:
+        main(["evaluate", run, "--levels", "push", *common])
+    assert exit_info.value.code == 2
+    assert "is not NAME=LEVELS" in capsys.readouterr().err
+
+
+def test_smoothness_table_and_figure(runs, tmp_path, capsys):
+    csv_path = tmp_path / "smoothness.csv"
+    assert main(["smoothness", str(runs), "-o", str(csv_path)]) == 0
+    md = tmp_path / "tables.md"
+    assert main(["tables", "--smoothness", str(csv_path), "-o", str(md)]) == 0
+    text = md.read_text()
+    assert "## Smoothness of the evaluation actions" in text
+    rows = [line for line in text.splitlines() if line.startswith("| Cheetah Run |")]
+    assert [row.split(" | ")[1:3] for row in rows] == [["`sac_terl`", "2"], ["`sac`", "2"]]
+    assert " ± " in rows[0] and "mean over runs ± 90% CI" in text
+    capsys.readouterr()
+    figure = tmp_path / "fig" / "smooth"
+    assert main(["plot", "smoothness", str(csv_path), "-o", str(figure)]) == 0
+    printed = capsys.readouterr().out.split()
+    assert printed == [str(figure) + ".png", str(figure) + ".svg"]
+    assert all(_non_empty(Path(p)) for p in printed)
+    assert Image.open(printed[0]).size[0] > 1000  # four panels a row
+    args = ["plot", "smoothness", str(csv_path), "--metrics", "jerk", "-o", str(figure)]
+    assert main(args) == 2
+    assert "unknown smoothness metrics ['jerk']" in capsys.readouterr().err
+    assert main(["tables", "--smoothness", str(tmp_path / "none.csv")]) == 2
+    assert "smoothness results not found" in capsys.readouterr().err
+    for command in (["plot", "smoothness"], ["evaluate"]):
+        with pytest.raises(SystemExit) as exit_info:
+            main([*command, "--help"])
+        assert exit_info.value.code == 0
+    help_text = capsys.readouterr().out
+    assert "dropped_obs" in help_text and "--grid {paper,stress}" in help_text

@@ -247,6 +247,37 @@ def test_shipped_sweep_files_parse():
         spec.check_flags(REPO / "cleanrl_scripts")
 
 
+def test_evaluation_grids_and_perturbations_of_a_sweep_file():
+    from terl_wrappers.analysis.perturbations import PAPER_GRIDS, STRESS_GRIDS
+
+    data = {"name": "x", "methods": ["sac"], "tasks": ["dm_control/walker-walk-v0"], "seeds": 1}
+
+    def evaluation(table):
+        return parse_sweep({**data, "evaluation": table}).evaluation.perturbations
+
+    assert evaluation({}) == PAPER_GRIDS
+    assert evaluation({"grid": "stress"}) == STRESS_GRIDS
+    assert evaluation({"grid": "stress", "perturbations": ["push", "delay"]}) == {
+        "push": STRESS_GRIDS["push"],
+        "delay": STRESS_GRIDS["delay"],
+    }
+    assert evaluation({"perturbations": ["obs_noise"]}) == {"obs_noise": PAPER_GRIDS["obs_noise"]}
+    assert evaluation({"perturbations": {"friction": [0.5], "stuck_actions": [0.2, 0.4]}}) == {
+        "friction": (0.5,),
+        "stuck_actions": (0.2, 0.4),
+    }
+    for table, said in (
+        ({"grid": "hard"}, "unknown grid 'hard'"),
+        ({"grid": 3}, "grid must be a grid's name"),
+        ({"grid": "stress", "perturbations": {"mass": [2.0]}}, "both grid and a table"),
+        ({"perturbations": ["friction"]}, "'friction' has no levels in the paper grid"),
+        ({"perturbations": [1, 2]}, "a table of name = \\[levels\\].* or a list of names"),
+        ({"perturbations": {"dropped_obs": [2.0]}}, "dropped_obs level 2.0 must be in"),
+    ):
+        with pytest.raises(ValueError, match=said):
+            evaluation(table)
+
+
 def test_flags_a_script_refuses_are_refused_before_any_run_starts(tmp_path, capsys):
     extra = """
         [variants.sac_alpha]
@@ -545,6 +576,45 @@ def test_report_evaluates_finished_runs_and_writes_tables_and_figures(finished, 
     assert len(state.job("evaluations", retrained)["attempts"]) == 2
     assert len(state.job("evaluations", kept)["attempts"]) == 1
     assert len(read_results(report / "robustness.csv")) == len(rows)  # replaced, not added
+
+
+def test_report_of_the_stress_grid_with_smoothness_tables_and_figures(finished, capsys):
+    from terl_wrappers.analysis.perturbations import STRESS_GRIDS
+    from terl_wrappers.analysis.smoothness import read_smoothness
+
+    extra = """
+        [evaluation]
+        episodes = 1
+        max_episode_steps = 10
+        grid = "stress"
+        perturbations = ["delay", "dropped_obs"]
+        [compression]
+        rollout_episodes = 1
+        max_episode_steps = 10
+    """
+    path = finished.with_name("tiny_stress.toml")
+    path.write_text(finished.read_text().replace("max_attempts = 2", textwrap.dedent(extra)))
+    spec = load_sweep(path)
+    assert main(["sweep", "report", str(path), "--no-progress"]) == 0
+    report = spec.report_dir
+    blocks = {(r.perturbation, r.level) for r in read_results(report / "robustness.csv")}
+    assert blocks == {
+        ("none", 0.0),
+        *(("delay", level) for level in STRESS_GRIDS["delay"]),
+        *(("dropped_obs", level) for level in STRESS_GRIDS["dropped_obs"]),
+    }
+    readme = (report / "README.md").read_text()
+    assert "Performance kept under action delay" in readme
+    assert "Performance kept under dropped observations" in readme
+    # Smoothness of every run's final evaluation (2 episodes each): CSV, table and figure.
+    rows = read_smoothness(report / "smoothness.csv")
+    assert sorted({(r.method, r.episode) for r in rows}) == [
+        (m, e) for m in ("sac", "sac_terl") for e in (0, 1)
+    ]
+    assert "## Smoothness of the evaluation actions" in readme and "| `sac_terl` | 1 |" in readme
+    for suffix in ("png", "svg"):
+        assert (report / f"smoothness.{suffix}").stat().st_size > 0
+    assert "](smoothness.png)" in readme
 
 
 # --------------------------------------------------------------------------------------- Ray

@@ -1,4 +1,4 @@
-"""The paper's figures: learning curves, robustness curves, action trajectories, compression bars.
+"""Figures: learning and robustness curves, action trajectories, compression and smoothness bars.
 
 Every function writes one figure in each of ``formats`` (PNG and SVG by default) next to
 ``output`` (its suffix, if any, is replaced) and returns the paths written. Figures are drawn
@@ -14,18 +14,15 @@ import warnings
 from collections import defaultdict
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
 
 from terl_wrappers.analysis.compression import CompressionResult, summarize_compression
-from terl_wrappers.analysis.robustness import (
-    IDENTITY_LEVELS,
-    EpisodeResult,
-    normalized_curves,
-)
+from terl_wrappers.analysis.perturbations import PERTURBATIONS, identity_level
+from terl_wrappers.analysis.robustness import EpisodeResult, normalized_curves
 from terl_wrappers.analysis.runs import (
     TRAJECTORIES_FILE,
     RunInfo,
@@ -38,6 +35,9 @@ from terl_wrappers.analysis.runs import (
 )
 from terl_wrappers.analysis.stats import CONFIDENCE, mean_ci
 
+if TYPE_CHECKING:
+    from terl_wrappers.analysis.smoothness import SmoothnessResult
+
 #: Output formats written by default.
 FORMATS: tuple[str, ...] = ("png", "svg")
 #: Fixed colours of the paper's methods (others take matplotlib's tab10 colours in order).
@@ -49,12 +49,10 @@ METHOD_COLORS: dict[str, str] = {
     "sac": "#7f7f7f",
 }
 _EXTRA_COLORS = ("#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#bcbd22", "#000000")
-#: Axis titles of the perturbations.
-PERTURBATION_LABELS: dict[str, str] = {
-    "mass": "Body mass scale",
-    "action_noise": "Action noise σ (relative to half the range)",
-    "obs_noise": "Observation noise σ",
-}
+#: Axis titles of the perturbations (a name not in the registry is its own title).
+PERTURBATION_LABELS: dict[str, str] = {name: p.label for name, p in PERTURBATIONS.items()}
+#: Panel titles of the perturbations.
+PERTURBATION_TITLES: dict[str, str] = {name: p.title for name, p in PERTURBATIONS.items()}
 
 
 def method_colors(methods: Sequence[str]) -> dict[str, str]:
@@ -217,7 +215,10 @@ def plot_robustness(
 
     Each run's return is normalized by its task's best method (unperturbed), then averaged over
     seeds and tasks (:func:`~terl_wrappers.analysis.robustness.normalized_curves`); error bars
-    are the ``confidence`` interval. The unperturbed point sits at mass 1.0 / noise 0.0.
+    are the ``confidence`` interval. The x axis is the perturbation's level; the unperturbed
+    point sits at its identity level (a scale of 1.0, else 0.0, from
+    :data:`~terl_wrappers.analysis.perturbations.PERTURBATIONS`), marked by a dotted line. Up
+    to four panels a row, in the registry's order.
 
     Args:
         results: Rows of a robustness CSV, or the CSV's path.
@@ -231,13 +232,19 @@ def plot_robustness(
         results = read_results(results)
     curves = normalized_curves(results, confidence)
     if not curves:
-        raise ValueError("the results hold no perturbed rows (mass, action_noise, obs_noise)")
+        raise ValueError(
+            "the results hold no perturbed rows (only perturbation 'none'): evaluate some "
+            "perturbation (terl evaluate --perturbations ...)"
+        )
     methods = order_methods({m for per in curves.values() for m in per})
     colors = method_colors(methods)
     n_tasks = len({r.task for r in results})
-    fig = Figure(figsize=(4.8 * len(curves), 4.0), layout="constrained")
-    axes = fig.subplots(1, len(curves), squeeze=False).ravel()
-    for ax, (pert, per_method) in zip(axes, curves.items(), strict=True):
+    rows, cols = _grid(len(curves), max_cols=4)
+    fig = Figure(figsize=(4.8 * cols, 4.0 * rows), layout="constrained")
+    axes = fig.subplots(rows, cols, squeeze=False).ravel()
+    for ax in axes[len(curves) :]:
+        ax.set_visible(False)
+    for ax, (pert, per_method) in zip(axes, curves.items(), strict=False):
         for i, method in enumerate(m for m in methods if m in per_method):
             points = per_method[method]
             x = np.array([p.level for p in points])
@@ -258,9 +265,11 @@ def plot_robustness(
                 capsize=3,
                 label=method_label(method),
             )
-        ax.axvline(IDENTITY_LEVELS[pert], color="black", lw=0.8, ls=":", alpha=0.6)
-        ax.set_title(PERTURBATION_LABELS[pert].split(" (")[0])
-        ax.set_xlabel(PERTURBATION_LABELS[pert])
+        identity = identity_level(pert)
+        if identity is not None:
+            ax.axvline(identity, color="black", lw=0.8, ls=":", alpha=0.6)
+        ax.set_title(PERTURBATION_TITLES.get(pert, pert))
+        ax.set_xlabel(PERTURBATION_LABELS.get(pert, f"{pert} level"))
         ax.set_ylabel("Normalized return")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="best")
@@ -410,4 +419,98 @@ def plot_compression(
         "CI\n(lower = more compressible = simpler behaviour)"
     )
     fig.set_layout_engine("constrained")
+    return _save(fig, output, formats)
+
+
+# ------------------------------------------------------------------------------ smoothness bars
+#: Panel titles of the smoothness measures.
+SMOOTHNESS_TITLES: dict[str, str] = {
+    "caps_smoothness": "CAPS smoothness Sm",
+    "mean_abs_delta": "Mean |a_t − a_t−1|",
+    "mean_abs_jerk": "Mean |a_t − 2a_t−1 + a_t−2|",
+    "high_frequency_share": "Power above half Nyquist",
+    "bzip2_bytes_per_step": "bzip2 bytes per step",
+    "lz4_bytes_per_step": "lz4 bytes per step",
+    "zlib_bytes_per_step": "zlib bytes per step",
+    "periodicity_height": "Autocorrelation peak height",
+    "periodicity_lag": "Autocorrelation peak lag (steps)",
+}
+
+
+def plot_smoothness(
+    results: Sequence[SmoothnessResult] | str | os.PathLike[str],
+    output: str | os.PathLike[str] = "smoothness",
+    *,
+    metrics: Sequence[str] | None = None,
+    confidence: float = CONFIDENCE,
+    formats: Sequence[str] = FORMATS,
+) -> list[Path]:
+    """Smoothness of the evaluation actions: one bar chart per measure, a bar per method.
+
+    Each panel is one measure of :data:`~terl_wrappers.analysis.smoothness.METRICS`; bars are
+    grouped by task, one per method, at the mean over runs of each run's mean over its episodes
+    (:func:`~terl_wrappers.analysis.smoothness.smoothness_summary`), with ``confidence``
+    interval whiskers over runs (none for a single run). The panel's title says which way is
+    smoother.
+
+    Args:
+        results: Rows of a smoothness CSV (``terl smoothness``), or the CSV's path.
+        output: Path of the figure, without suffix.
+        metrics: The measures to show (default: all of them).
+        confidence: Level of the whiskers.
+        formats: File formats to write.
+
+    Raises:
+        ValueError: If there are no rows, or ``metrics`` names an unknown measure.
+    """
+    from terl_wrappers.analysis.smoothness import METRICS, read_smoothness, smoothness_summary
+
+    if isinstance(results, str | os.PathLike):
+        results = read_smoothness(results)
+    if not results:
+        raise ValueError("no smoothness results to plot (the CSV has no rows)")
+    names = list(METRICS) if metrics is None else list(metrics)
+    unknown = [n for n in names if n not in METRICS]
+    if unknown or not names:
+        raise ValueError(f"unknown smoothness metrics {unknown}; known: {', '.join(METRICS)}")
+    summary = smoothness_summary(results, confidence)
+    tasks = order_tasks({t for per_task in summary.values() for t in per_task})
+    methods = order_methods({m for per in summary[names[0]].values() for m in per})
+    colors = method_colors(methods)
+    rows, cols = _grid(len(names), max_cols=4)
+    fig = Figure(
+        figsize=(max(3.6, 1.0 + 0.5 * len(methods) * len(tasks)) * cols, 3.2 * rows + 0.8),
+        layout="constrained",
+    )
+    axes = fig.subplots(rows, cols, squeeze=False).ravel()
+    width = 0.8 / len(methods)
+    for ax, name in zip(axes, names, strict=False):
+        for i, method in enumerate(methods):
+            stats = [summary[name].get(t, {}).get(method, (np.nan, np.nan, 0)) for t in tasks]
+            offsets = np.arange(len(tasks)) + (i - (len(methods) - 1) / 2) * width
+            errs = np.array([s[1] for s in stats])
+            ax.bar(
+                offsets,
+                [s[0] for s in stats],
+                width,
+                yerr=np.where(np.isfinite(errs), errs, 0.0),
+                capsize=3,
+                color=colors[method],
+                label=method_label(method),
+            )
+        ax.set_xticks(np.arange(len(tasks)), [task_label(t) for t in tasks])
+        reading = METRICS[name].rsplit("(", 1)[-1].rstrip(")") if "(" in METRICS[name] else ""
+        title = SMOOTHNESS_TITLES.get(name, name)
+        ax.set_title(f"{title}\n({reading})" if reading else title, fontsize=10)
+        ax.grid(axis="y", alpha=0.3)
+    for ax in axes[len(names) :]:
+        ax.set_visible(False)
+    # One legend for every panel, below them, where it hides no bar.
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=len(methods), fontsize=9)
+    runs = len({r.run for r in results})
+    fig.suptitle(
+        f"Smoothness of the evaluation actions (in [-1, 1]): mean and {confidence:.0%} CI over "
+        f"runs ({runs} run{'s' if runs != 1 else ''})"
+    )
     return _save(fig, output, formats)

@@ -6,13 +6,19 @@ action. One CSV row per episode:
 
     run,task,method,seed,perturbation,level,episode,return,length
 
-``perturbation`` is ``none`` (baseline, ``level`` 0.0), ``mass`` (``level`` = mass scale),
-``action_noise`` or ``obs_noise`` (``level`` = sigma). The plots and tables place the baseline at
-each perturbation's identity level: mass scale 1.0, noise 0.0.
+``perturbation`` is ``none`` (baseline, ``level`` 0.0) or a name of
+:data:`~terl_wrappers.analysis.perturbations.PERTURBATIONS`: the paper's ``mass`` (``level`` =
+mass scale), ``action_noise`` and ``obs_noise`` (``level`` = sigma), and ``friction``,
+``actuator_strength``, ``gravity_scale`` (scales), ``push`` (force relative to the robot's
+weight), ``delay`` (control steps), ``dropped_actions``, ``stuck_actions`` and ``dropped_obs``
+(probabilities). The plots and tables place the baseline at each perturbation's identity level
+(a scale of 1.0, else 0.0). Levels come from a named grid (:data:`GRIDS`: ``paper``, the
+default, or ``stress``) or are given per perturbation.
 
 Episode ``i`` of every block is reset with seed ``seed + i``, for every run, perturbation and
 level alike (common random numbers: differences between levels are not reset luck), and the
-noise wrappers are seeded by that reset seed, so every episode is reproducible on its own.
+random wrappers (noises, pushes, drops, sticks) are seeded by that reset seed, so every episode
+is reproducible on its own.
 
 Resuming: each finished (run, perturbation, level) block is appended to the CSV in one write,
 flushed and synced to disk; an interrupted evaluation loses at most the block it was running. A
@@ -21,10 +27,12 @@ that already has its episodes, evaluates again a block with fewer episodes than 
 ``episodes`` raised from 5 to 30), and leaves blocks it does not ask for alone.
 
 Beside the CSV, ``<csv>.settings.json`` records what its numbers depend on beyond the block:
-the evaluation settings (``seed``, ``max_episode_steps``, ``env_id``, ``deterministic``) and a
-SHA-256 of each run's policy file. A rerun with other settings is refused (one CSV holds one
-protocol: write to another one); a run whose policy file changed since its rows were written
-(trained again) loses its rows and is evaluated again.
+the evaluation settings (``seed``, ``max_episode_steps``, ``env_id``, ``deterministic``), the
+definition of each perturbation evaluated (its wrapper and fixed arguments, e.g. the pushes'
+probability) and a SHA-256 of each run's policy file. A rerun with other settings, or with a
+perturbation defined otherwise, is refused (one CSV holds one protocol: write to another one);
+a run whose policy file changed since its rows were written (trained again) loses its rows and
+is evaluated again.
 """
 
 from __future__ import annotations
@@ -47,6 +55,22 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
+from terl_wrappers.analysis.perturbations import (
+    ACTION_NOISE_SIGMAS,
+    GRIDS,
+    IDENTITY_LEVELS,
+    MASS_SCALES,
+    OBSERVATION_NOISE_SIGMAS,
+    PAPER_GRIDS,
+    PERTURBATIONS,
+    STRESS_GRIDS,
+    check_grid,
+    definitions,
+    grid_levels,
+    identity_level,
+    ordered,
+)
+from terl_wrappers.analysis.perturbations import perturbation as _entry
 from terl_wrappers.analysis.runs import (
     POLICY_FILE,
     RunInfo,
@@ -60,22 +84,36 @@ from terl_wrappers.envs import make_env
 from terl_wrappers.io import atomic_write_text
 from terl_wrappers.rl.common import Policy, evaluate, load_policy
 from terl_wrappers.spaces import ActionNormalizer
-from terl_wrappers.wrappers.perturbations import ActionNoise, MassScale, ObservationNoise
 
-MASS_SCALES: tuple[float, ...] = (0.5, 0.75, 1.25, 1.5)
-"""The paper's body mass scales."""
-ACTION_NOISE_SIGMAS: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3)
-"""The paper's action-noise sigmas, relative to half the action range."""
-OBSERVATION_NOISE_SIGMAS: tuple[float, ...] = (0.02, 0.04, 0.06, 0.08, 0.1)
-"""The paper's observation-noise sigmas, absolute (in the observation's units)."""
-PAPER_GRIDS: dict[str, tuple[float, ...]] = {
-    "mass": MASS_SCALES,
-    "action_noise": ACTION_NOISE_SIGMAS,
-    "obs_noise": OBSERVATION_NOISE_SIGMAS,
-}
-"""Perturbation name (``mass``, ``action_noise``, ``obs_noise``) -> the paper's levels."""
-#: The level at which each perturbation is no perturbation (where the baseline is plotted).
-IDENTITY_LEVELS: dict[str, float] = {"mass": 1.0, "action_noise": 0.0, "obs_noise": 0.0}
+__all__ = [
+    "ACTION_NOISE_SIGMAS",
+    "BASELINE",
+    "BASELINE_LEVEL",
+    "COLUMNS",
+    "GRIDS",
+    "IDENTITY_LEVELS",
+    "MASS_SCALES",
+    "OBSERVATION_NOISE_SIGMAS",
+    "PAPER_EPISODES",
+    "PAPER_GRIDS",
+    "PERTURBATIONS",
+    "STRESS_GRIDS",
+    "CurvePoint",
+    "EpisodeResult",
+    "block_of",
+    "evaluate_robustness",
+    "evaluated_blocks",
+    "normalized_curves",
+    "performance_kept",
+    "perturbations_of",
+    "perturbed",
+    "read_results",
+    "resolve_perturbations",
+    "run_means",
+    "settings_path",
+    "task_normalizers",
+]
+
 #: ``perturbation`` and ``level`` of the unperturbed rows.
 BASELINE = "none"
 BASELINE_LEVEL = 0.0
@@ -148,60 +186,73 @@ def _block_key(r: EpisodeResult) -> tuple[str, str, float]:
 # ------------------------------------------------------------------------------ perturbations
 def resolve_perturbations(
     perturbations: Mapping[str, Sequence[float]] | Sequence[str] | None,
+    grid: str = "paper",
 ) -> dict[str, tuple[float, ...]]:
-    """Perturbation name -> levels: ``None`` for the paper's grids, names for their paper grids.
+    """Perturbation name -> levels: ``None`` for the grid, names for their levels in the grid.
+
+    Args:
+        perturbations: ``None``: every perturbation of ``grid``; names (``["mass", "push"]``):
+            those, at their levels in ``grid``; ``{name: levels}``: those levels (``grid`` is
+            not used).
+        grid: ``"paper"`` (the paper's three perturbations and levels) or ``"stress"`` (easy,
+            medium and hard levels of every perturbation), see :data:`GRIDS`.
+
+    Example:
+        >>> resolve_perturbations(["delay"], grid="stress")
+        {'delay': (1.0, 2.0, 3.0)}
 
     Raises:
-        ValueError: For an unknown name, an empty grid, or a level out of range (mass scale
-            finite and > 0; sigma finite and >= 0).
+        ValueError: For an unknown name or grid, a name the grid has no levels for, an empty
+            grid, or a level out of the perturbation's range (mass scale finite and > 0, sigma
+            finite and >= 0, probability in [0, 1], delay a whole number >= 0, ...).
     """
+    levels = grid_levels(grid)
     if perturbations is None:
-        return dict(PAPER_GRIDS)
+        return levels
     if isinstance(perturbations, str):
         perturbations = [perturbations]
     if not isinstance(perturbations, Mapping):
-        perturbations = {name: PAPER_GRIDS.get(name, ()) for name in perturbations}
-    grids: dict[str, tuple[float, ...]] = {}
-    for name, levels in perturbations.items():
-        if name not in PAPER_GRIDS:
-            raise ValueError(f"unknown perturbation {name!r}; known: {', '.join(PAPER_GRIDS)}")
-        levels = tuple(dict.fromkeys(float(v) for v in levels))  # in order, without repeats
-        if not levels:
-            raise ValueError(f"perturbation {name!r} has no levels")
-        for level in levels:
-            low_ok = level > 0 if name == "mass" else level >= 0
-            if not (math.isfinite(level) and low_ok):
-                bound = "> 0" if name == "mass" else ">= 0"
-                raise ValueError(f"{name} level {level} must be finite and {bound}")
-        grids[name] = levels
-    return grids
+        for name in perturbations:
+            _entry(name)  # unknown names first: their message lists the known ones
+            if name not in levels:
+                raise ValueError(
+                    f"perturbation {name!r} has no levels in the {grid} grid: give its levels "
+                    f"({{{name!r}: [...]}}, terl evaluate --levels {name}=...), or choose "
+                    f"another grid ({', '.join(g for g in GRIDS if name in GRIDS[g])})"
+                )
+        perturbations = {name: levels[name] for name in perturbations}
+    return check_grid(perturbations)
 
 
 @contextmanager
 def perturbed(
-    env: gym.Env[Any, Any], perturbation: str, level: float
+    env: gym.Env[Any, Any], perturbation: str, level: float, seed: int | None = None
 ) -> Iterator[gym.Env[Any, Any]]:
-    """``env`` under one perturbation; the inner env is left as it was on exit (masses restored).
+    """``env`` under one perturbation; the inner env is left as it was on exit (physics restored).
 
     Args:
         env: The environment (as :func:`~terl_wrappers.make_env` makes it).
-        perturbation: ``"none"``, ``"mass"``, ``"action_noise"`` or ``"obs_noise"``.
-        level: Mass scale or noise sigma (ignored for ``"none"``).
+        perturbation: ``"none"`` or a name of
+            :data:`~terl_wrappers.analysis.perturbations.PERTURBATIONS`.
+        level: The perturbation's level (ignored for ``"none"``).
+        seed: Seeds a random wrapper's generator until ``reset(seed=...)`` reseeds it (every
+            episode of an evaluation is reset with its own seed).
+
+    Raises:
+        ValueError: For an unknown perturbation or a level out of its range.
     """
     if perturbation == BASELINE:
         yield env
-    elif perturbation == "mass":
-        wrapped = MassScale(env, level)
-        try:
-            yield wrapped
-        finally:
-            wrapped.restore()
-    elif perturbation == "action_noise":
-        yield ActionNoise(env, level)
-    elif perturbation == "obs_noise":
-        yield ObservationNoise(env, level)
-    else:
-        raise ValueError(f"unknown perturbation {perturbation!r}")
+        return
+    wrapped = _entry(perturbation).wrap(env, level, seed)
+    try:
+        yield wrapped
+    finally:
+        # The physics wrappers change the shared MuJoCo model: write its nominal values back,
+        # without closing the inner env, which the next block uses.
+        restore = getattr(wrapped, "restore", None)
+        if restore is not None:
+            restore()
 
 
 # -------------------------------------------------------------------------------------- CSV I/O
@@ -301,32 +352,60 @@ def _check_settings(csv_path: Path, recorded: Mapping[str, Any], now: Mapping[st
         )
 
 
+def _check_definitions(
+    csv_path: Path, recorded: Mapping[str, str], now: Mapping[str, str], rows: Sequence[Any]
+) -> None:
+    """Refuse to add episodes of a perturbation defined otherwise than the CSV's rows of it."""
+    present = {r.perturbation for r in rows}
+    differ = [
+        f"{name} was {recorded[name]} (now {definition})"
+        for name, definition in now.items()
+        if name in present and name in recorded and recorded[name] != definition
+    ]
+    if differ:
+        raise ValueError(
+            f"{csv_path} holds episodes of perturbations defined otherwise: "
+            + "; ".join(differ)
+            + ". Write to another CSV, or delete it (and "
+            f"{settings_path(csv_path).name}) to evaluate again"
+        )
+
+
 def _finished_blocks(
     path: Path,
     wanted: set[tuple[str, str, float]],
     episodes: int,
     settings: Mapping[str, Any],
     policies: Mapping[str, str],
+    perturbations: Mapping[str, str] | None = None,
 ) -> set[tuple[str, str, float]]:
     """The wanted blocks already complete in ``path``, evaluated with ``settings``.
 
     Rewrites the file without a torn last line, without the rows of wanted blocks that have
     fewer than ``episodes`` episodes and without the rows of runs whose policy file is not the
     one they were evaluated with (``policies``: run -> fingerprint); they are evaluated again.
-    Other blocks are kept as they are. Then records the settings and fingerprints.
+    Other blocks are kept as they are. Then records the settings, the definitions of the
+    ``perturbations`` (name -> definition) and the fingerprints.
 
     Raises:
-        ValueError: If the CSV has rows evaluated with other settings, or no record of them.
+        ValueError: If the CSV has rows evaluated with other settings, or no record of them,
+            or rows of a perturbation whose recorded definition is not the one given.
     """
     record_path = settings_path(path)
     rows: list[EpisodeResult] = []
     torn = False
     known: dict[str, str] = {}
+    defined: dict[str, str] = {}
+    perturbations = dict(perturbations or {})
     if path.exists() and path.stat().st_size > 0:
         rows, torn = _read(path)
     if rows:
         record = _read_record(record_path, path)
         _check_settings(path, record["settings"], settings)
+        # Records written before perturbations were recorded hold only the paper's three,
+        # whose definitions never changed.
+        defined = dict(record.get("perturbations", {}))
+        _check_definitions(path, defined, perturbations, rows)
         known = dict(record["policies"])
     changed = sorted(
         {r.run for r in rows if r.run in policies and known.get(r.run) != policies[r.run]}
@@ -347,7 +426,12 @@ def _finished_blocks(
     if not rows or torn or stale or changed:
         _write_all(path, [r for r in rows if r.run not in changed and _block_key(r) not in stale])
     # After the rows: a crash in between leaves old fingerprints, and the runs evaluated again.
-    record = {"version": 1, "settings": dict(settings), "policies": {**known, **policies}}
+    record = {
+        "version": 1,
+        "settings": dict(settings),
+        "perturbations": {**defined, **perturbations},
+        "policies": {**known, **policies},
+    }
     atomic_write_text(record_path, json.dumps(record, indent=1, sort_keys=True) + "\n")
     return finished
 
@@ -367,6 +451,7 @@ def evaluate_robustness(
     progress: bool = True,
     threads: int | None = 1,
     on_bad_run: Callable[[RunInfo, Exception], None] | None = None,
+    grid: str = "paper",
 ) -> Path:
     """Evaluate trained policies under perturbations, appending one CSV row per episode.
 
@@ -374,8 +459,9 @@ def evaluate_robustness(
         policies: Run folders, ``model.pt`` files, or folders above run folders (searched for
             ``model.pt``). Each run's task and method come from its ``summary.json`` or
             ``model.pt``; its name (the folder's) must be unique.
-        perturbations: ``None`` for every paper grid (:data:`PAPER_GRIDS`); names
-            (``["mass", "obs_noise"]``) for their paper grids; or ``{name: levels}``.
+        perturbations: ``None`` for every perturbation of ``grid`` at its levels; names
+            (``["mass", "obs_noise"]``) for their levels in ``grid``; or ``{name: levels}``
+            (see :func:`resolve_perturbations`).
         episodes: Episodes per run and level (the paper: 30).
         output: The CSV; if it exists, its complete blocks are kept and skipped.
         seed: Reset seed of episode 0 of every block (episode ``i``: ``seed + i``).
@@ -391,6 +477,9 @@ def evaluate_robustness(
         on_bad_run: Called with a run whose policy file cannot be loaded (corrupt, empty,
             truncated, foreign) and the error; that run is then skipped and the others are
             evaluated. ``None``: the error is raised.
+        grid: The named grid of the levels (:data:`GRIDS`): ``"paper"`` (the paper's mass,
+            action noise and observation noise levels) or ``"stress"`` (every perturbation at
+            an easy, a medium and a hard level).
 
     Returns:
         The CSV's path.
@@ -401,7 +490,7 @@ def evaluate_robustness(
             other columns, or one with rows evaluated with other settings (see the module's
             docstring); a policy file that cannot be loaded, without ``on_bad_run``.
     """
-    grids = resolve_perturbations(perturbations)
+    grids = resolve_perturbations(perturbations, grid)
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be a positive int, got {episodes!r}")
     if max_episode_steps is not None and max_episode_steps < 1:
@@ -419,7 +508,7 @@ def evaluate_robustness(
         "deterministic": deterministic,
     }
     policies = {run.run: _fingerprint(run.policy_path) for run in runs}
-    finished = _finished_blocks(path, wanted, episodes, settings, policies)
+    finished = _finished_blocks(path, wanted, episodes, settings, policies, definitions(grids))
     todo = {
         run.run: [b for b in blocks if (run.run, b[0], _level_key(b[1])) not in finished]
         for run in runs
@@ -483,7 +572,7 @@ def _evaluate_run(
         for perturbation, level in blocks:
             bar.set_postfix_str(f"{run.run} {perturbation}={level:g}", refresh=False)
             rows = []
-            with perturbed(env, perturbation, level) as penv:
+            with perturbed(env, perturbation, level, seed) as penv:
                 for episode in range(episodes):
                     result = evaluate(
                         policy, penv, scaler, 1, seed=seed + episode, deterministic=deterministic
@@ -553,7 +642,17 @@ def _levels(
     means: Mapping[tuple[str, str, str, str, float], float], perturbation: str
 ) -> list[float]:
     levels = {level for (_, _, _, pert, level) in means if pert == perturbation}
-    return sorted(levels | {IDENTITY_LEVELS[perturbation]})
+    identity = identity_level(perturbation)
+    return sorted(levels if identity is None else levels | {identity})
+
+
+def perturbations_of(results: Sequence[EpisodeResult]) -> list[str]:
+    """The perturbations the results hold (not ``none``), in the registry's order.
+
+    Names the registry does not know (a CSV of another tool) come last, sorted; they have no
+    identity level, so their curves have no baseline point.
+    """
+    return ordered({r.perturbation for r in results} - {BASELINE})
 
 
 def task_normalizers(results: Sequence[EpisodeResult]) -> dict[str, float]:
@@ -598,13 +697,14 @@ def normalized_curves(
     Each run's mean return at a level is divided by its task's normalizer (the best method's
     unperturbed mean on that task, :func:`task_normalizers`); a method's point is the average over
     tasks of the mean over its runs, with the confidence interval of :func:`average_ci`. The
-    point at the identity level (mass 1.0, noise 0.0) is the baseline. A method is averaged over
+    point at the identity level (a scale of 1.0, else 0.0: :data:`IDENTITY_LEVELS`) is the
+    baseline. A method is averaged over
     the tasks it has results for at that level (``tasks`` says how many).
     """
     means = run_means(results)
     normalizers = task_normalizers(results)
     baselines = _baselines(means)
-    perturbations = [p for p in PAPER_GRIDS if any(r.perturbation == p for r in results)]
+    perturbations = perturbations_of(results)
     methods = sorted({r.method for r in results})
     curves: dict[str, dict[str, list[CurvePoint]]] = {}
     for pert in perturbations:
@@ -613,7 +713,7 @@ def normalized_curves(
             points = []
             for level in _levels(means, pert):
                 per_task: dict[str, list[float]] = defaultdict(list)
-                if level == IDENTITY_LEVELS[pert]:
+                if level == identity_level(pert):
                     items = list(baselines.items())
                 else:
                     items = [
@@ -648,7 +748,7 @@ def performance_kept(
     for (task, method, _), v in baselines.items():
         base_mean[(task, method)].append(v)
     table: dict[str, dict[str, dict[float, float]]] = {}
-    for pert in (p for p in PAPER_GRIDS if any(r.perturbation == p for r in results)):
+    for pert in perturbations_of(results):
         table[pert] = {}
         values: dict[tuple[str, float], dict[str, list[float]]] = defaultdict(
             lambda: defaultdict(list)

@@ -260,6 +260,8 @@ def read_smoothness(path: str | os.PathLike[str]) -> list[SmoothnessResult]:
         ValueError: If it is not a smoothness CSV (its columns differ).
     """
     path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"smoothness results not found: {path} is not a file")
     with path.open(newline="") as f:
         reader = csv.DictReader(f)
         if tuple(reader.fieldnames or ()) != COLUMNS:
@@ -362,28 +364,71 @@ def measure_smoothness(
     return write_smoothness(rows, output)
 
 
-def summarize_smoothness(results: Sequence[SmoothnessResult]) -> str:
-    """A Markdown table: per task and method, each measure's mean over runs ± 90% CI.
+Summary = dict[str, dict[str, dict[str, tuple[float, float, int]]]]
+"""Metric -> task -> method -> ``(mean over runs, CI half-width, runs)``."""
 
-    A run's value is the mean over its episodes; the interval is over runs (seeds).
+
+def smoothness_summary(
+    results: Sequence[SmoothnessResult], confidence: float | None = None
+) -> Summary:
+    """Each measure's mean over runs with its confidence interval, per task and method.
+
+    A run's value is the mean over its episodes; the interval (Student t) is over runs (seeds),
+    ``nan`` for a single run.
+
+    Args:
+        results: Rows of a smoothness CSV.
+        confidence: Level of the intervals (``None``: 90%, the project's default).
+
+    Example:
+        >>> rows = [
+        ...     SmoothnessResult(f"r{s}", "walker-walk", "sac", s, 0, 10, 0.025,
+        ...                      dict.fromkeys(METRICS, float(s)))
+        ...     for s in (1, 2, 3)
+        ... ]
+        >>> mean, half, runs = smoothness_summary(rows)["mean_abs_delta"]["walker-walk"]["sac"]
+        >>> mean, round(half, 2), runs  # t(0.95, 2) * 1 / sqrt(3)
+        (2.0, 1.69, 3)
     """
-    from terl_wrappers.analysis.runs import order_methods, order_tasks, task_label
-    from terl_wrappers.analysis.stats import mean_ci
+    from terl_wrappers.analysis.stats import CONFIDENCE, mean_ci
 
+    level = CONFIDENCE if confidence is None else confidence
     per_run: dict[tuple[str, str, str], list[SmoothnessResult]] = defaultdict(list)
     for r in results:
         per_run[(r.task, r.method, r.run)].append(r)
+    summary: Summary = {name: defaultdict(dict) for name in METRICS}
+    groups: dict[tuple[str, str], list[list[SmoothnessResult]]] = defaultdict(list)
+    for (task, method, _), rows in per_run.items():
+        groups[(task, method)].append(rows)
+    for (task, method), runs in groups.items():
+        for name in METRICS:
+            mean, half = mean_ci([np.mean([r.values[name] for r in rows]) for rows in runs], level)
+            summary[name][task][method] = (float(mean), float(half), len(runs))
+    return {name: dict(per_task) for name, per_task in summary.items()}
+
+
+def summarize_smoothness(
+    results: Sequence[SmoothnessResult], confidence: float | None = None
+) -> str:
+    """A Markdown table: per task and method, each measure's mean over runs ± 90% CI.
+
+    A run's value is the mean over its episodes; the interval is over runs (seeds); see
+    :func:`smoothness_summary`.
+    """
+    from terl_wrappers.analysis.runs import order_methods, order_tasks, task_label
+
+    summary = smoothness_summary(results, confidence)
+    first = summary[next(iter(METRICS))]
     header = ["task", "method", "runs", *METRICS]
     lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
-    tasks = order_tasks({task for task, _, _ in per_run})
-    for task in tasks:
-        for method in order_methods({m for t, m, _ in per_run if t == task}):
-            runs = [rows for (t, m, _), rows in per_run.items() if (t, m) == (task, method)]
+    for task in order_tasks(first):
+        for method in order_methods(first[task]):
             cells = []
             for name in METRICS:
-                mean, half = mean_ci([np.mean([r.values[name] for r in rows]) for rows in runs])
+                mean, half, _ = summary[name][task][method]
                 cells.append(f"{mean:.3g}" + ("" if math.isnan(half) else f" ± {half:.2g}"))
+            runs = first[task][method][2]
             lines.append(
-                f"| {task_label(task)} | `{method}` | {len(runs)} | " + " | ".join(cells) + " |"
+                f"| {task_label(task)} | `{method}` | {runs} | " + " | ".join(cells) + " |"
             )
     return "\n".join(lines) + "\n"

@@ -1,4 +1,4 @@
-"""The paper's tables as Markdown: scores, performance kept under perturbations, compressibility.
+"""Tables as Markdown: scores, performance kept under perturbations, compressibility, smoothness.
 
 * Scores: mean over seeds ± the half-width of the 90% confidence interval of the mean (Student t,
   ``n - 1`` degrees of freedom), one row per task, one column per method; the best mean of each
@@ -9,6 +9,8 @@
   each level in bold.
 * Compressibility: normalized compressed size per task and on average (lower is better, so the
   smallest is bold).
+* Smoothness: each measure of :mod:`~terl_wrappers.analysis.smoothness` per task and method, mean
+  over runs ± the 90% confidence interval.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import os
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -28,11 +31,12 @@ from terl_wrappers.analysis.compression import (
     read_compression,
     summarize_compression,
 )
+from terl_wrappers.analysis.perturbations import PERTURBATIONS
 from terl_wrappers.analysis.robustness import (
     BASELINE,
-    PAPER_GRIDS,
     EpisodeResult,
     performance_kept,
+    perturbations_of,
     read_results,
     run_means,
 )
@@ -46,18 +50,19 @@ from terl_wrappers.analysis.runs import (
 )
 from terl_wrappers.analysis.stats import CONFIDENCE, mean_ci
 
-#: Row titles of the performance-kept tables, as in the paper.
+if TYPE_CHECKING:
+    from terl_wrappers.analysis.smoothness import SmoothnessResult
+
+#: Row titles of the performance-kept tables (the paper's three as in the paper) and the symbol
+#: of the level.
 KEPT_TITLES: dict[str, tuple[str, str]] = {
+    **{name: (p.title, p.symbol) for name, p in PERTURBATIONS.items()},
     "mass": ("Mass scale", "s"),
     "action_noise": ("Action noise strength", "σ"),
     "obs_noise": ("Obs noise strength", "σ"),
 }
 #: Section titles of the performance-kept tables in :func:`write_tables`.
-SECTION_TITLES: dict[str, str] = {
-    "mass": "mass change",
-    "action_noise": "action noise",
-    "obs_noise": "observation noise",
-}
+SECTION_TITLES: dict[str, str] = {name: p.section for name, p in PERTURBATIONS.items()}
 
 Scores = Mapping[tuple[str, str], Sequence[float]]
 
@@ -166,22 +171,30 @@ def performance_kept_table(
 ) -> str:
     """Markdown: one row per level of ``perturbation``, one column per method, in percent.
 
+    ``perturbation`` is a name of :data:`~terl_wrappers.analysis.perturbations.PERTURBATIONS`,
+    or any other name the results hold (a CSV of another tool).
+
     Raises:
-        ValueError: If the results hold no rows of that perturbation.
+        ValueError: If the name is unknown and not in the results, or the results hold no rows
+            of that perturbation with an unperturbed baseline.
     """
-    if perturbation not in PAPER_GRIDS:
-        raise ValueError(f"unknown perturbation {perturbation!r}; known: {', '.join(PAPER_GRIDS)}")
+    if perturbation not in PERTURBATIONS and all(r.perturbation != perturbation for r in results):
+        raise ValueError(
+            f"unknown perturbation {perturbation!r}; known: {', '.join(PERTURBATIONS)}"
+        )
     table = performance_kept(results, pooled=pooled).get(perturbation, {})
     if not table:
         raise ValueError(f"no {perturbation!r} rows with an unperturbed baseline in the results")
     methods = order_methods(table)
     levels = sorted({level for per in table.values() for level in per})
-    title, symbol = KEPT_TITLES[perturbation]
+    title, symbol = KEPT_TITLES.get(perturbation, (perturbation, "level"))
+    entry = PERTURBATIONS.get(perturbation)
     rows = []
     for level in levels:
         values = {m: table[m][level] for m in methods if level in table[m]}
         cells = _cells(methods, values, max, lambda m, v=values: f"{v[m]:.1f}")
-        rows.append([f"{symbol}={level:.2f}", *cells])
+        shown = entry.format_level(level) if entry is not None else f"{level:.2f}"
+        rows.append([f"{symbol}={shown}", *cells])
     return _markdown([title, *map(method_label, methods)], rows)
 
 
@@ -217,6 +230,34 @@ def compression_table(results: Sequence[CompressionResult], confidence: float = 
     return _markdown(["Task", *map(method_label, methods)], rows) + "\n" + note + "\n"
 
 
+def smoothness_table(
+    smoothness: str | os.PathLike[str] | Sequence[SmoothnessResult],
+    confidence: float = CONFIDENCE,
+) -> str:
+    """Markdown: each smoothness measure per task and method, mean over runs ± CI, and a note.
+
+    Args:
+        smoothness: A smoothness CSV (``terl smoothness``), or its rows.
+        confidence: Level of the intervals (Student t over runs).
+
+    Raises:
+        ValueError: If there are no rows.
+    """
+    from terl_wrappers.analysis.smoothness import read_smoothness, summarize_smoothness
+
+    rows = read_smoothness(smoothness) if isinstance(smoothness, str | os.PathLike) else smoothness
+    if not rows:
+        raise ValueError(f"no smoothness rows to tabulate (in {smoothness})")
+    note = (
+        "Each run's final evaluation episodes, actions in [-1, 1]; a run's value is the mean "
+        f"over its episodes, a cell the mean over runs ± {confidence:.0%} CI (Student t, n−1 "
+        "dof). Lower is smoother for caps_smoothness, mean_abs_delta, mean_abs_jerk and "
+        "high_frequency_share, simpler for the bytes per step; a higher periodicity_height is "
+        "more periodic, periodicity_lag is its period in steps (0: none)."
+    )
+    return summarize_smoothness(rows, confidence) + "\n" + note + "\n"
+
+
 def write_tables(
     output: str | os.PathLike[str] = "tables.md",
     *,
@@ -225,24 +266,28 @@ def write_tables(
     compression: str | os.PathLike[str] | None = None,
     pooled: bool = False,
     confidence: float = CONFIDENCE,
+    smoothness: str | os.PathLike[str] | None = None,
 ) -> Path:
     """Write every table the inputs allow into one Markdown file.
 
     Args:
         output: The Markdown file.
-        robustness: A robustness CSV: performance-kept tables (and scores, without ``runs``).
+        robustness: A robustness CSV: performance-kept tables, one per perturbation it holds
+            (and scores, without ``runs``).
         runs: Run folders: scores from their final evaluations.
         compression: A compression CSV: the compressibility table.
         pooled: Performance kept as a ratio of returns pooled over tasks (default: the average
             over tasks of per-task ratios).
         confidence: Level of the intervals.
+        smoothness: A smoothness CSV (``terl smoothness``): each measure per task and method,
+            mean over runs ± CI (:func:`~terl_wrappers.analysis.smoothness.summarize_smoothness`).
 
     Raises:
-        ValueError: If no input is given.
+        ValueError: If no input is given, or the smoothness CSV has no rows.
         FileNotFoundError: If an input does not exist.
     """
-    if robustness is None and runs is None and compression is None:
-        raise ValueError("give at least one of robustness, runs, compression")
+    if robustness is None and runs is None and compression is None and smoothness is None:
+        raise ValueError("give at least one of robustness, runs, compression, smoothness")
     sections = ["# Results\n"]
     results = read_results(robustness) if robustness is not None else None
     if runs is not None:
@@ -260,15 +305,21 @@ def write_tables(
     if results is not None:
         kept = performance_kept(results, pooled=pooled)
         how = "pooled over tasks" if pooled else "averaged over tasks"
-        for pert in (p for p in PAPER_GRIDS if kept.get(p)):
+        for pert in (p for p in perturbations_of(results) if kept.get(p)):
             sections += [
-                f"## Performance kept under {SECTION_TITLES[pert]} (% of unperturbed, {how})\n",
+                f"## Performance kept under {SECTION_TITLES.get(pert, pert)} (% of unperturbed, "
+                f"{how})\n",
                 performance_kept_table(results, pert, pooled=pooled),
             ]
     if compression is not None:
         sections += [
             "## Trajectory compressibility\n",
             compression_table(read_compression(compression), confidence),
+        ]
+    if smoothness is not None:
+        sections += [
+            "## Smoothness of the evaluation actions\n",
+            smoothness_table(smoothness, confidence),
         ]
     path = Path(output)
     path.parent.mkdir(parents=True, exist_ok=True)

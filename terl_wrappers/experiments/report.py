@@ -10,11 +10,15 @@ the same settings is not evaluated again (a run trained again is). Then, in ``re
 * ``predictability.csv``: bits per step of every run's held-out evaluation actions under its
   own predictor and one shared predictor per task
   (:func:`~terl_wrappers.analysis.predictability.measure_predictability`);
-* ``tables.md``: scores, performance kept under each perturbation, compressibility
+* ``smoothness.csv``: the smoothness measures of every episode of every run's final evaluation
+  (:func:`~terl_wrappers.analysis.smoothness.measure_smoothness`, read from the runs'
+  ``eval_trajectories.npz``; a run whose file cannot be read is left out and named);
+* ``tables.md``: scores, performance kept under each perturbation, compressibility, smoothness
   (:func:`~terl_wrappers.analysis.tables.write_tables`), and bits per step;
-* figures (PNG and SVG): ``learning_curves``, ``robustness``, ``compression`` and
-  ``actions_<task>`` per task (:mod:`~terl_wrappers.analysis.plots`), and ``gait_<task>.png``,
-  a filmstrip of one policy per method (:func:`~terl_wrappers.analysis.video.filmstrip`);
+* figures (PNG and SVG): ``learning_curves``, ``robustness``, ``compression``, ``smoothness``
+  and ``actions_<task>`` per task (:mod:`~terl_wrappers.analysis.plots`), and
+  ``gait_<task>.png``, a filmstrip of one policy per method
+  (:func:`~terl_wrappers.analysis.video.filmstrip`);
 * ``README.md``: what was run (sweep file, grid, commands, date, machine), which runs are
   missing, the figures and the tables.
 """
@@ -157,14 +161,37 @@ def machine_description() -> str:
     )
 
 
+def _smoothness(spec: SweepSpec, runs: Sequence[RunSpec]) -> tuple[Path | None, str]:
+    """``report/smoothness.csv`` of the runs' final evaluations (``None`` without rows), and a
+    sentence naming the runs left out (empty if none)."""
+    from terl_wrappers.analysis.smoothness import measure_smoothness, read_smoothness
+
+    left_out: list[str] = []
+    try:
+        path = measure_smoothness(
+            [spec.runs_dir / r.name for r in runs],
+            spec.report_dir / "smoothness.csv",
+            on_bad_run=lambda run, err: left_out.append(f"{run.run} ({err})"),
+        )
+    except (FileNotFoundError, ValueError) as err:  # no run has eval_trajectories.npz
+        return None, f"Smoothness not measured: {err}."
+    note = f"Smoothness: left out {'; '.join(left_out)}." if left_out else ""
+    return (path if read_smoothness(path) else None), note
+
+
 def _figures(
-    spec: SweepSpec, runs: Sequence[RunSpec], robustness: Path | None, compression: Path | None
+    spec: SweepSpec,
+    runs: Sequence[RunSpec],
+    robustness: Path | None,
+    compression: Path | None,
+    smoothness: Path | None = None,
 ) -> list[tuple[str, Path]]:
     from terl_wrappers.analysis.plots import (
         plot_action_trajectories,
         plot_compression,
         plot_learning_curves,
         plot_robustness,
+        plot_smoothness,
     )
     from terl_wrappers.analysis.robustness import BASELINE, read_results
     from terl_wrappers.analysis.runs import task_label, task_name
@@ -179,6 +206,8 @@ def _figures(
         figures.append(
             ("Compressibility", plot_compression(compression, report / "compression")[0])
         )
+    if smoothness is not None:
+        figures.append(("Smoothness", plot_smoothness(smoothness, report / "smoothness")[0]))
     for env_id in dict.fromkeys(run.env_id for run in runs):
         task = task_name(env_id)
         of_task = [run for run in runs if run.env_id == env_id]
@@ -330,11 +359,13 @@ def build_report(
         )
         parts = [report / "compression" / f"{r.name}.csv" for r in evaluated]
         compression = merge_csvs([p for p in parts if p.is_file()], report / "compression.csv")
+        smoothness, smoothness_note = _smoothness(spec, runs)
         tables = write_tables(
             report / "tables.md",
             robustness=robustness,
             runs=[spec.runs_dir / r.name for r in runs],
             compression=compression,
+            smoothness=smoothness,
         )
         try:
             bits = measure_predictability([spec.runs_dir / r.name for r in runs])
@@ -351,11 +382,12 @@ def build_report(
         atomic_write_text(
             tables,
             tables.read_text().rstrip("\n")
+            + (f"\n\n{smoothness_note}" if smoothness_note else "")
             + "\n\n## Bits per step of the evaluation actions\n\n"
             + bits_section
             + "\n",
         )
-        figures = _figures(spec, runs, robustness, compression)
+        figures = _figures(spec, runs, robustness, compression, smoothness)
         readme = atomic_write_text(
             report / "README.md", _readme(spec, state, runs, evaluated, figures, tables, argv)
         )

@@ -27,13 +27,21 @@ A sweep file is TOML (read with the standard library's :mod:`tomllib`)::
     args = { alpha = 1e-4 }
 
     [evaluation]                             # terl sweep report: robustness (terl evaluate)
-    episodes = 30
-    [evaluation.perturbations]               # default: the paper's three grids
+    episodes = 30                            # (grid = "stress": every perturbation, 3 levels)
+    [evaluation.perturbations]               # these levels; default: the paper's three grids
     mass = [0.5, 0.75, 1.25, 1.5]
 
     [compression]                            # terl sweep report: compressibility
     rollout_episodes = 30                    # default: the runs' final evaluation episodes
     exclude_tasks = ["terl/H1Walk-v0"]
+
+``[evaluation]`` takes its levels from a named grid
+(:data:`~terl_wrappers.analysis.perturbations.GRIDS`): ``grid = "paper"`` (the default: mass,
+action noise and observation noise at the paper's levels) or ``grid = "stress"`` (every
+perturbation at an easy, a medium and a hard level); ``perturbations = ["mass", "push"]`` keeps
+some of the grid's perturbations. A table ``[evaluation.perturbations]`` of ``name = [levels]``
+gives the levels instead (without ``grid``); any perturbation ``terl evaluate`` knows may be
+named.
 
 Flag values become command-line tokens: ``true`` -> ``--flag``, ``false`` -> ``--no-flag``,
 lists -> several values. A flag's name may be written with dashes or underscores, but only once
@@ -666,12 +674,29 @@ def _variants(table: Any, methods: Sequence[str]) -> dict[str, Variant]:
 def _evaluation(table: Any) -> EvaluationSettings:
     if not isinstance(table, Mapping):
         raise ValueError("[evaluation] must be a table")
-    _check_keys(table, {"episodes", "seed", "max_episode_steps", "perturbations"}, "[evaluation]")
+    keys = {"episodes", "seed", "max_episode_steps", "perturbations", "grid"}
+    _check_keys(table, keys, "[evaluation]")
     perturbations = table.get("perturbations")
-    if perturbations is not None and not isinstance(perturbations, Mapping):
-        raise ValueError("[evaluation.perturbations] must be a table of name = [levels]")
+    grid = table.get("grid")
+    if grid is not None and not isinstance(grid, str):
+        raise ValueError(f"[evaluation] grid must be a grid's name (paper, stress), got {grid!r}")
+    if isinstance(perturbations, Mapping):
+        if grid is not None:
+            raise ValueError(
+                "[evaluation] gives both grid and a table of levels ([evaluation.perturbations]): "
+                "the table's levels are the ones evaluated; drop grid, or give perturbations "
+                'as a list of names (perturbations = ["mass", "push"]) to take their levels '
+                "from the grid"
+            )
+    elif perturbations is not None and not (
+        isinstance(perturbations, list) and all(isinstance(n, str) for n in perturbations)
+    ):
+        raise ValueError(
+            "[evaluation] perturbations must be a table of name = [levels] "
+            "([evaluation.perturbations]) or a list of names"
+        )
     return EvaluationSettings(
-        perturbations=resolve_perturbations(perturbations),
+        perturbations=resolve_perturbations(perturbations, grid or "paper"),
         episodes=_positive_int(table.get("episodes", PAPER_EPISODES), "[evaluation] episodes"),
         seed=_reset_seed(table, "[evaluation]"),
         max_episode_steps=_optional_positive_int(
