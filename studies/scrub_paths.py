@@ -7,7 +7,7 @@ text summaries replaced (a record's checksum covers its bytes, so they cannot be
 place); other files (a policy, arrays) are only checked. Then every file is checked, bytes and
 all: one that still holds an old path is an error.
 
-    python benchmarks/scrub_paths.py --replace "$PWD=REPO" --replace "$HOME=~" FILE...
+    python studies/scrub_paths.py --replace "$PWD=REPO" --replace "$HOME=~" FILE...
 """
 
 from __future__ import annotations

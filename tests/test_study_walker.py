@@ -1,4 +1,4 @@
-"""The walker study's archive (benchmarks/study_walker.sh --archive / --restore).
+"""The walker study's archive (studies/walker/run.sh --archive / --restore).
 
 The study outlives a sitting and its output folder may not outlive the machine, so finished runs
 are kept in the repository and copied back before the sweeps resume. These tests run the real
@@ -22,7 +22,7 @@ from terl_wrappers.experiments import load_sweep
 from terl_wrappers.experiments.report import finished_runs
 
 REPO = Path(__file__).resolve().parents[1]
-SCRIPT = REPO / "benchmarks" / "study_walker.sh"
+SCRIPT = REPO / "studies" / "walker" / "run.sh"
 FINISHED = "walker-walk__sac__seed1"
 UNFINISHED = "walker-walk__sac_terl__seed1"
 OUTPUTS = ("summary.json", "model.pt", "eval_trajectories.npz")
@@ -135,7 +135,7 @@ def load_claims_script():
     import importlib.util
 
     spec = importlib.util.spec_from_file_location(
-        "study_walker_claims", REPO / "benchmarks" / "study_walker_claims.py"
+        "study_walker_claims", REPO / "studies" / "walker" / "claims.py"
     )
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

@@ -1,13 +1,13 @@
 """The walker study's claims (issue 15): each TERL arm against its comparison, with 90% CIs.
 
-Reads the reports that ``benchmarks/study_walker.sh`` writes (``OUT/walker/report`` and
+Reads the reports that ``studies/walker/run.sh`` writes (``OUT/walker/report`` and
 ``OUT/walker-sb3/report``) and writes one Markdown file: each arm's metrics (mean ± 90% CI over
 seeds), then, for each of the paper's claims, the differences that judge it with Welch's 90%
 interval and the verdict of :mod:`terl_wrappers.analysis.comparison` (``better``/``worse``
 when the whole interval lies on one side of zero, else ``cannot be told``). The pairs and the
 rule were fixed before any run finished; nothing here depends on the numbers.
 
-    python benchmarks/study_walker_claims.py ~/terl-study -o ~/terl-study/claims.md
+    python studies/walker/claims.py ~/terl-study -o ~/terl-study/claims.md
 """
 
 from __future__ import annotations

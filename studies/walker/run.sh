@@ -3,16 +3,16 @@
 # sweeps/study_walker_sb3.toml, from a frozen copy of one commit, so that later edits of the
 # working tree (the package is installed editable) never reach running jobs. Rerunning it
 # resumes: finished runs are skipped, interrupted ones continue from their checkpoints. Then it
-# writes the claims' tables (benchmarks/study_walker_claims.py) into OUT/claims.md.
+# writes the claims' tables (studies/walker/claims.py) into OUT/claims.md.
 #
-#   bash benchmarks/study_walker.sh [OUT] [COMMIT]   # restore, train, report (OUT: ~/terl-study)
-#   bash benchmarks/study_walker.sh --archive [OUT]  # keep OUT's finished runs in the repository
-#   bash benchmarks/study_walker.sh --restore [OUT]  # copy the archived runs OUT lacks into it
+#   bash studies/walker/run.sh [OUT] [COMMIT]   # restore, train, report (OUT: ~/terl-study)
+#   bash studies/walker/run.sh --archive [OUT]  # keep OUT's finished runs in the repository
+#   bash studies/walker/run.sh --restore [OUT]  # copy the archived runs OUT lacks into it
 #
 # The runs go to OUT/walker and OUT/walker-sb3, two at a time, one torch thread each, at nice 19.
 #
 # The study takes longer than one sitting, and OUT may not outlive the machine. So finished runs
-# are archived in the repository (benchmarks/results/study_walker/SWEEP/RUN/: the run's policy,
+# are archived in the repository (studies/walker/archive/SWEEP/RUN/: the run's policy,
 # final evaluation trajectories, summary and TensorBoard log, not its checkpoint; SWEEP/logs/:
 # its training log; this machine's folders in them written as OUT, REPO and ~), and a start
 # first copies the archived runs that OUT lacks back into it, where the sweeps skip them as
@@ -24,7 +24,7 @@ set -euo pipefail
 # runs anything, so editing the file while a study runs (hours) cannot change what it does next.
 STUDY_COMMIT=fa177b5
 repo=$(git -C "$(dirname "$0")" rev-parse --show-toplevel)
-archive=${STUDY_ARCHIVE:-$repo/benchmarks/results/study_walker}
+archive=${STUDY_ARCHIVE:-$repo/studies/walker/archive}
 sweeps=(walker walker-sb3)
 
 archive_finished_runs() {
@@ -41,7 +41,7 @@ archive_finished_runs() {
         -exec cp -p {} "$archive/$sweep/$name.partial/" \;
       cp -p "$out/$sweep/logs/$name.log" "$archive/$sweep/logs/"
       # No path of this machine goes into the repository.
-      python "$repo/benchmarks/scrub_paths.py" --replace "$out=OUT" --replace "$repo=REPO" \
+      python "$repo/studies/scrub_paths.py" --replace "$out=OUT" --replace "$repo=REPO" \
         --replace "$HOME=~" "$archive/$sweep/$name.partial"/* "$archive/$sweep/logs/$name.log"
       rm -rf "${archive:?}/$sweep/$name"
       mv "$archive/$sweep/$name.partial" "$archive/$sweep/$name"
@@ -69,7 +69,7 @@ restore_archived_runs() {
 
 # The claims' comparisons are analysis, not training: the repository's code computes them.
 claims() {
-  PYTHONPATH="$repo" python "$repo/benchmarks/study_walker_claims.py" "$1" -o "$1/claims.md"
+  PYTHONPATH="$repo" python "$repo/studies/walker/claims.py" "$1" -o "$1/claims.md"
 }
 
 train_and_report() {

@@ -12,7 +12,7 @@
 # OUT defaults to ~/terl-study. The scripts' runs go to OUT/walker-confirm, two at a time, one
 # torch thread each, at nice 19, trained by a frozen copy (git archive) of the first study's
 # commit fa177b5, so that later edits of the working tree never reach running jobs and seeds 1-3
-# of the first study (benchmarks/results/study_walker/walker/) are seeds of this one. Then the
+# of the first study (studies/walker/archive/walker/) are seeds of this one. Then the
 # wrapper arm on SB3 (OUT/walker-confirm-sb3, commit 847b821). Rerunning `train` resumes:
 # finished runs are skipped, interrupted ones continue from their checkpoints.
 #
@@ -31,7 +31,7 @@ SB3_COMMIT=847b821
 repo=$(git -C "$(dirname "$0")" rev-parse --show-toplevel)
 archive=${CONFIRM_ARCHIVE:-$repo/studies/walker_confirm/archive}
 sb3_archive=${CONFIRM_SB3_ARCHIVE:-$repo/studies/walker_confirm/archive_sb3}
-first_archive=${FIRST_STUDY_ARCHIVE:-$repo/benchmarks/results/study_walker/walker}
+first_archive=${FIRST_STUDY_ARCHIVE:-$repo/studies/walker/archive/walker}
 arms=(sac sac_terl sac_terl_alpha0)
 first_seeds=(1 2 3)
 
@@ -51,7 +51,7 @@ archive_sweep() {
       -exec cp -p {} "$into/$name.partial/" \;
     cp -p "$out/$sweep/logs/$name.log" "$into/logs/"
     # No path of this machine goes into the repository.
-    python "$repo/benchmarks/scrub_paths.py" --replace "$out=OUT" --replace "$repo=REPO" \
+    python "$repo/studies/scrub_paths.py" --replace "$out=OUT" --replace "$repo=REPO" \
       --replace "$HOME=~" "$into/$name.partial"/* "$into/logs/$name.log"
     rm -rf "${into:?}/$name"
     mv "$into/$name.partial" "$into/$name"
