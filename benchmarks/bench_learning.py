@@ -51,6 +51,8 @@ def run_one(script: str, env_id: str, seed: int, args: argparse.Namespace) -> Pa
         "--run-name", run_name,
         "--torch-threads", "1",
         "--no-progress",
+        *(["--learning-starts", str(args.learning_starts)] if args.learning_starts else []),
+        *(["--eval-episodes", str(args.eval_episodes)] if args.eval_episodes else []),
     ]  # fmt: skip
     if (folder / "checkpoint.pt").exists():
         command.append("--resume")
@@ -61,7 +63,7 @@ def run_one(script: str, env_id: str, seed: int, args: argparse.Namespace) -> Pa
     return folder
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scripts", nargs="+", default=["sac", "sac_terl"])
     parser.add_argument(
@@ -74,7 +76,13 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=10_000)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--output-dir", default=str(ROOT / "benchmarks" / "runs" / "learning"))
-    args = parser.parse_args()
+    parser.add_argument(
+        "--results-dir", default=str(RESULTS), help="where learning.md and the curves go"
+    )
+    parser.add_argument("--learning-starts", type=int, help="the scripts' (default: theirs)")
+    parser.add_argument("--eval-episodes", type=int, help="the scripts' (default: theirs)")
+    args = parser.parse_args(argv)
+    results = Path(args.results_dir)
 
     jobs = [(s, e, seed) for seed in args.seeds for e in args.env_ids for s in args.scripts]
     started = datetime.datetime.now(datetime.UTC)
@@ -83,7 +91,7 @@ def main() -> None:
             print(f"done: {folder.name}", flush=True)
 
     runs = find_runs(args.output_dir, needs="summary.json")
-    figure = plot_learning_curves(args.output_dir, RESULTS / "learning_curves")
+    figure = plot_learning_curves(args.output_dir, results / "learning_curves")
     rows = []
     for env_id in args.env_ids:
         for script in args.scripts:
@@ -104,7 +112,7 @@ def main() -> None:
             f" {args.workers} runs at a time, 1 torch thread each.",
             f"- Command: `{command}`",
             f"- {args.steps} env steps per run, evaluation every {args.eval_every} steps "
-            "(10 deterministic episodes).",
+            f"({args.eval_episodes or 10} deterministic episodes).",
             f"- Curves: {', '.join(p.name for p in figure)}",
             "",
             "| task | script | final eval return (mean ± 90% CI over seeds) | per seed |",
@@ -113,8 +121,8 @@ def main() -> None:
             "",
         ]
     )
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    with (RESULTS / "learning.md").open("a") as f:
+    results.mkdir(parents=True, exist_ok=True)
+    with (results / "learning.md").open("a") as f:
         f.write(report + "\n")
     print(report)
 
