@@ -878,3 +878,20 @@ def test_torch_threads_are_set_for_rollouts_and_restored():
         assert torch.get_num_threads() == previous
     with pytest.raises(ValueError, match="positive"), torch_threads(0):
         pass
+
+
+def test_compare_judges_performance_kept_under_any_perturbation_terl_evaluate_knows():
+    from terl_wrappers.analysis.comparison import METRICS, compare, run_metrics
+    from terl_wrappers.analysis.robustness import EpisodeResult
+
+    rows = []
+    for method, kept in (("a", 0.9), ("b", 0.5)):
+        for seed, base in enumerate((900.0, 1000.0, 950.0), start=1):
+            run = f"walker-walk__{method}__seed{seed}"
+            for pert, level, value in (("none", 0.0, base), ("push", 0.67, kept * base)):
+                rows.append(
+                    EpisodeResult(run, "walker-walk", method, seed, pert, level, 0, value, 1000)
+                )
+    assert METRICS["kept_push"].label == "performance kept under random pushes (%)"
+    result = compare(run_metrics(rows), "a", "b", "kept_push")
+    assert result.difference == pytest.approx(40.0) and result.verdict == "better"

@@ -4,7 +4,8 @@ The paper's tables give each method's mean; a claim such as "TERL loses less und
 noise than SAC" is about a difference. Here every run (seed) is one sample of a metric:
 
 * ``return``: mean unperturbed return of the run's robustness episodes;
-* ``kept_mass``, ``kept_action_noise``, ``kept_obs_noise``: the run's mean perturbed return at
+* ``kept_mass``, ``kept_action_noise``, ``kept_obs_noise`` (and ``kept_<name>`` of every other
+  perturbation ``terl evaluate`` knows, e.g. ``kept_push``): the run's mean perturbed return at
   each level as a percentage of its own unperturbed mean, averaged over the levels;
 * ``compressed_bytes``: mean compressed size of the run's rolled-out trajectories;
 * ``shared_bits``: bits per step of its held-out actions under the task's shared predictor.
@@ -31,6 +32,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from terl_wrappers.analysis.compression import CompressionResult
+from terl_wrappers.analysis.perturbations import PERTURBATIONS
 from terl_wrappers.analysis.robustness import (
     BASELINE,
     BASELINE_LEVEL,
@@ -55,11 +57,14 @@ class Metric:
     higher_is_better: bool
 
 
+#: Perturbations whose performance kept is a metric: the paper's three first, then the others.
+_KEPT = (*PAPER_GRIDS, *(name for name in PERTURBATIONS if name not in PAPER_GRIDS))
 METRICS: dict[str, Metric] = {
     "return": Metric("return (unperturbed)", True),
-    "kept_mass": Metric("performance kept under mass change (%)", True),
-    "kept_action_noise": Metric("performance kept under action noise (%)", True),
-    "kept_obs_noise": Metric("performance kept under observation noise (%)", True),
+    **{
+        f"kept_{name}": Metric(f"performance kept under {PERTURBATIONS[name].section} (%)", True)
+        for name in _KEPT
+    },
     "compressed_bytes": Metric("compressed bytes per trajectory", False),
     "shared_bits": Metric("bits per step, shared predictor", False),
 }
@@ -67,7 +72,7 @@ METRICS: dict[str, Metric] = {
 #: The robustness blocks each metric is a mean over (metrics of other inputs: none).
 PERTURBATIONS_OF: dict[str, tuple[str, ...]] = {
     "return": (BASELINE,),
-    **{f"kept_{pert}": (BASELINE, pert) for pert in PAPER_GRIDS},
+    **{f"kept_{pert}": (BASELINE, pert) for pert in _KEPT},
 }
 
 Block = tuple[str, float]
@@ -125,7 +130,7 @@ def run_metrics(
     for run, value in base.items():
         values[run]["return"] = value
     for (run, pert), perturbed in levels.items():
-        if pert not in PAPER_GRIDS:
+        if pert not in PERTURBATIONS:
             continue
         if run not in base:
             missing[run][f"kept_{pert}"] = "it has no unperturbed episodes to keep a share of"
