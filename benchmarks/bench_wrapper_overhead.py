@@ -7,28 +7,72 @@ Measures, on one task (default dm_control/cheetah-run-v0) with default wrapper s
     per-step time minus the bare env's mean;
   * that the defaults learn: the predictor's NLL on held-out transitions before and after.
 
-Run: ``python benchmarks/bench_wrapper_overhead.py [--env-id ID] [--steps N]``
+``--baseline REF`` measures the wrapper of git commit REF in the same loops, in alternation with
+this tree's: its ``terl_wrappers`` package is archived into a temporary folder and imported as
+``terl_wrappers_baseline``. The two frozen wrappers, seeded alike, see the same transitions, and
+their ``log q`` are compared step by step.
+
+Run: ``python benchmarks/bench_wrapper_overhead.py [--env-id ID] [--steps N] [--baseline REF]``;
+in seconds: ``--env-id Pendulum-v1 --steps 200 --learning-starts 100 --heldout 50``.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import io
 import platform
+import re
+import subprocess
+import sys
+import tarfile
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from terl_wrappers import TrajectoryEntropyWrapper, make_env
+from terl_wrappers.spaces import ActionNormalizer
+
+REPO = Path(__file__).resolve().parents[1]
+BLOCK = 100  # steps per block of the training measurement
+
+
+def load_baseline(ref: str, folder: Path) -> tuple[type, str]:
+    """The TrajectoryEntropyWrapper class of commit ``ref`` (imported from ``folder``), its hash."""
+    commit = subprocess.run(
+        ["git", "-C", str(REPO), "rev-parse", "--verify", f"{ref}^{{commit}}"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+    archive = subprocess.run(
+        ["git", "-C", str(REPO), "archive", commit, "terl_wrappers"],
+        capture_output=True,
+        check=True,
+    ).stdout
+    with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+        tar.extractall(folder, filter="data")
+    package = folder / "terl_wrappers_baseline"
+    (folder / "terl_wrappers").rename(package)
+    for path in package.rglob("*.py"):
+        text = path.read_text(encoding="utf-8")
+        path.write_text(re.sub(r"\bterl_wrappers\b", package.name, text), encoding="utf-8")
+    sys.path.insert(0, str(folder))
+    module = importlib.import_module(f"{package.name}.wrappers.trajectory_entropy")
+    return module.TrajectoryEntropyWrapper, commit
 
 
 def collect(env, steps: int, rng: np.random.Generator) -> list[tuple[np.ndarray, ...]]:
     """Random-action transitions (flat obs, normalized action, next obs, previous action)."""
+    scale = ActionNormalizer(env.action_space)
     out, (obs, _) = [], env.reset(seed=123)
-    prev = np.zeros(env.action_space.shape, np.float32)
+    prev = np.zeros(scale.dim, np.float32)
     for _ in range(steps):
-        action = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
-        next_obs, _, terminated, truncated, _ = env.step(action)
+        action = rng.uniform(-1, 1, scale.dim).astype(np.float32)
+        next_obs, _, terminated, truncated, _ = env.step(scale.to_env(action))
         out.append((obs, action, next_obs, prev))
         obs, prev = next_obs, action
         if terminated or truncated:
@@ -36,83 +80,144 @@ def collect(env, steps: int, rng: np.random.Generator) -> list[tuple[np.ndarray,
     return out
 
 
-def heldout_nll(wrapper: TrajectoryEntropyWrapper, transitions) -> float:
+def heldout_nll(wrapper, transitions) -> float:
     batch = (torch.as_tensor(np.stack(c)) for c in zip(*transitions, strict=True))
     with torch.no_grad():
         return wrapper.model.loss(*batch).item()
 
 
-def main() -> None:
+def step(env, action):
+    """One step, resetting at the end of an episode; the step's info."""
+    _, _, terminated, truncated, info = env.step(action)
+    if terminated or truncated:
+        env.reset()
+    return info
+
+
+def measure_frozen(env_id: str, classes: list[type], steps: int, rng: np.random.Generator):
+    """Per-step times of the bare env and of each frozen wrapper, and each wrapper's log q."""
+    bare = make_env(env_id, record_statistics=False)
+    scale = ActionNormalizer(bare.action_space)
+    envs = [bare]
+    for cls in classes:
+        wrapper = cls(make_env(env_id, record_statistics=False), seed=0)
+        wrapper.freeze()
+        envs.append(wrapper)
+    for env in envs:
+        env.reset(seed=0)
+    times = [[] for _ in envs]
+    log_q = [[] for _ in classes]
+    for i in range(steps):
+        action = scale.to_env(rng.uniform(-1, 1, scale.dim))
+        for k in np.roll(np.arange(len(envs)), i):  # no env always right after the same one
+            start = time.perf_counter()
+            info = step(envs[k], action)
+            times[k].append(time.perf_counter() - start)
+            if k > 0:
+                log_q[k - 1].append(info["terl_log_q"])
+    return [np.median(t) * 1e6 for t in times], [np.array(q) for q in log_q]
+
+
+def measure_training(env_id, classes, steps, learning_starts, heldout, rng):
+    """Mean per-step time of each training wrapper past learning_starts, minus the bare env's."""
+    bare = make_env(env_id, record_statistics=False)
+    scale = ActionNormalizer(bare.action_space)
+    settings = {} if learning_starts is None else {"learning_starts": learning_starts}
+    wrappers = [
+        cls(make_env(env_id, record_statistics=False), seed=0, **settings) for cls in classes
+    ]
+    nll_before = [heldout_nll(w, heldout) for w in wrappers]
+    # The same warm-up actions for every wrapper: seeded alike, they train on the same data.
+    warmup = rng.uniform(-1, 1, (wrappers[0].trainer.training.learning_starts, scale.dim))
+    for wrapper in wrappers:
+        wrapper.reset(seed=0)
+        for action in warmup:
+            step(wrapper, scale.to_env(action))
+    bare.reset(seed=0)
+    updates_before = [w.trainer.num_updates for w in wrappers]
+    envs = [bare, *wrappers]
+    spent = [0.0] * len(envs)
+    # Alternate blocks of BLOCK steps so that machine noise hits all alike.
+    for i in range(steps // BLOCK):
+        actions = [scale.to_env(a) for a in rng.uniform(-1, 1, (BLOCK, scale.dim))]
+        for k in np.roll(np.arange(len(envs)), i):
+            start = time.perf_counter()
+            for action in actions:
+                step(envs[k], action)
+            spent[k] += time.perf_counter() - start
+    measured = (steps // BLOCK) * BLOCK
+    return {
+        "steps": measured,
+        "ms": [(s - spent[0]) / measured * 1e3 for s in spent[1:]],
+        "updates": [
+            w.trainer.num_updates - u for w, u in zip(wrappers, updates_before, strict=True)
+        ],
+        "nll": [(b, heldout_nll(w, heldout)) for w, b in zip(wrappers, nll_before, strict=True)],
+        "learning_starts": wrappers[0].trainer.training.learning_starts,
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env-id", default="dm_control/cheetah-run-v0")
     parser.add_argument("--steps", type=int, default=5000, help="steps per measurement")
-    args = parser.parse_args()
+    parser.add_argument(
+        "--learning-starts", type=int, default=None, help="the wrapper's (default: its default)"
+    )
+    parser.add_argument("--heldout", type=int, default=2000, help="held-out transitions for NLL")
+    parser.add_argument("--torch-threads", type=int, default=None, help="default: torch's")
+    parser.add_argument("--baseline", metavar="REF", help="also measure commit REF's wrapper")
+    args = parser.parse_args(argv)
+    if args.steps < BLOCK:
+        parser.error(f"--steps must be at least {BLOCK} (the training measurement's block)")
+    if args.torch_threads is not None:
+        torch.set_num_threads(args.torch_threads)
     rng = np.random.default_rng(0)
+    with tempfile.TemporaryDirectory(prefix="terl-baseline-") as folder:
+        classes, columns = [TrajectoryEntropyWrapper], ["this tree"]
+        if args.baseline is not None:
+            baseline, commit = load_baseline(args.baseline, Path(folder))
+            classes, columns = [baseline, *classes], [f"baseline {commit[:10]}", *columns]
+        bare_us, log_q = measure_frozen(args.env_id, classes, args.steps, rng)
+        heldout = collect(make_env(args.env_id, record_statistics=False), args.heldout, rng)
+        trained = measure_training(
+            args.env_id, classes, args.steps, args.learning_starts, heldout, rng
+        )
 
-    bare = make_env(args.env_id, record_statistics=False)
-    frozen = TrajectoryEntropyWrapper(make_env(args.env_id, record_statistics=False), seed=0)
-    frozen.freeze()
-    bare.reset(seed=0)
-    frozen.reset(seed=0)
-    shape = bare.action_space.shape
-    t_bare, t_frozen = [], []
-    for _ in range(args.steps):
-        action = rng.uniform(-1, 1, shape)
-        for env, times in ((bare, t_bare), (frozen, t_frozen)):
-            start = time.perf_counter()
-            _, _, terminated, truncated, _ = env.step(action)
-            times.append(time.perf_counter() - start)
-            if terminated or truncated:
-                env.reset()
-    inference_us = (np.median(t_frozen) - np.median(t_bare)) * 1e6
-
-    heldout = collect(make_env(args.env_id, record_statistics=False), 2000, rng)
-    training = TrajectoryEntropyWrapper(make_env(args.env_id, record_statistics=False), seed=0)
-    nll_before = heldout_nll(training, heldout)
-    training.reset(seed=0)
-    warmup = training.trainer.training.learning_starts
-    for _ in range(warmup):
-        _, _, terminated, truncated, _ = training.step(rng.uniform(-1, 1, shape))
-        if terminated or truncated:
-            training.reset()
-    bare.reset(seed=0)
-    # Alternate blocks of 100 steps so that machine noise hits both alike.
-    spent_train = spent_bare = 0.0
-    updates_before = training.trainer.num_updates
-    for _ in range(args.steps // 100):
-        actions = rng.uniform(-1, 1, (100, *shape))
-        for env in (bare, training):
-            start = time.perf_counter()
-            for action in actions:
-                _, _, terminated, truncated, _ = env.step(action)
-                if terminated or truncated:
-                    env.reset()
-            elapsed = time.perf_counter() - start
-            if env is bare:
-                spent_bare += elapsed
-            else:
-                spent_train += elapsed
-    steps = (args.steps // 100) * 100
-    training_ms = (spent_train - spent_bare) / steps * 1e3
-    updates = training.trainer.num_updates - updates_before
-    nll_after = heldout_nll(training, heldout)
+    def row(name: str, values: list[str], target: str = "") -> None:
+        print(f"| {name} | {' | '.join(values)} | {target} |")
 
     print(f"# TERL wrapper overhead on {args.env_id}")
     print(
         f"machine: {platform.processor() or platform.machine()}, torch threads "
-        f"{torch.get_num_threads()}, torch {torch.__version__}"
+        f"{torch.get_num_threads()}, torch {torch.__version__}, numpy {np.__version__}"
     )
-    print("| measurement | value | target |")
-    print("|---|---|---|")
-    print(f"| bare env step, median | {np.median(t_bare) * 1e6:.1f} us | |")
-    print(f"| frozen wrapper step, median | {np.median(t_frozen) * 1e6:.1f} us | |")
-    print(f"| inference overhead, median | {inference_us:.1f} us/step | <= 60 us |")
-    print(f"| inference + amortized training, mean | {training_ms:.3f} ms/step | <= 1.5 ms |")
-    print(f"| updates during the training measurement | {updates} over {steps} steps | |")
-    print(
-        f"| held-out NLL before -> after {warmup + steps} steps | "
-        f"{nll_before:.2f} -> {nll_after:.2f} nats | falls |"
+    print(f"| measurement | {' | '.join(columns)} | target |")
+    print(f"|---|{'---|' * len(columns)}---|")
+    bare, frozen = bare_us[0], bare_us[1:]
+    row("bare env step, median", [f"{bare:.1f} us"] * len(columns))
+    row("frozen wrapper step, median", [f"{t:.1f} us" for t in frozen])
+    row("inference overhead, median", [f"{t - bare:.1f} us/step" for t in frozen], "<= 60 us")
+    if args.baseline is not None:
+        old, new = log_q
+        both = np.isfinite(old) & np.isfinite(new)
+        rel = np.abs(new - old)[both] / np.maximum(np.abs(old[both]), 1e-30)
+        same = int(np.sum(old[both] == new[both]))
+        row(
+            "frozen log q, this tree vs baseline",
+            ["", f"{same}/{both.sum()} steps identical, max rel diff {rel.max(initial=0):.1e}"],
+            "<= 1e-6",
+        )
+    ms = [f"{t:.3f} ms/step" for t in trained["ms"]]
+    row("inference + amortized training, mean", ms, "<= 1.5 ms")
+    steps = trained["steps"]
+    row(
+        "updates during the training measurement",
+        [f"{u} over {steps} steps" for u in trained["updates"]],
     )
+    total = trained["learning_starts"] + steps
+    nll = [f"{b:.2f} -> {a:.2f} nats" for b, a in trained["nll"]]
+    row(f"held-out NLL before -> after {total} steps", nll, "falls")
 
 
 if __name__ == "__main__":

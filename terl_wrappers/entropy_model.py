@@ -27,7 +27,6 @@ from terl_wrappers.layers import (
     gaussian_log_prob,
     linear_layers,
     mlp,
-    mlp_forward_numpy,
     mlp_forward_numpy_batch,
     squash_log_std,
 )
@@ -194,6 +193,13 @@ class NumpyEntropyModel:
     runs one every environment step. For a model on the CPU the arrays here are views of the torch
     parameters, so optimizer steps show up without copying; for other devices call
     :meth:`refresh` after each update.
+
+    The single-step methods (:meth:`encode`, :meth:`log_prob`) allocate little more than their
+    result: every layer writes into a buffer allocated once (in :meth:`refresh`), bias and ReLU
+    are applied in place, and everything stays in the weights' dtype (float32). The latents
+    and ``log q`` are bit for bit those of ``weight @ x + bias`` and the Gaussian density in
+    float32 operations. The buffers make an instance unsafe to share between threads (a deep copy
+    has its own).
     """
 
     def __init__(self, model: TrajectoryEntropyModel) -> None:
@@ -216,24 +222,58 @@ class NumpyEntropyModel:
         return next(self._model.parameters()).device.type == "cpu"
 
     def refresh(self) -> None:
-        """Take the model's current weights (needed only when not :attr:`shares_memory`)."""
+        """Take the model's current weights (needed only when not :attr:`shares_memory`).
+
+        Also allocates the buffers of the single-step methods and their constants.
+        """
         self._encoder = linear_layers(self._model.encoder)
         self._predictor = linear_layers(self._model.predictor)
+        self._encoder_hidden = _hidden_buffers(self._encoder)
+        self._predictor_hidden = _hidden_buffers(self._predictor)
+        c = self._config
+        dtype = self._predictor[-1][0].dtype
+        self._dtype = self._encoder[0][0].dtype
+        self._predictor_input = np.empty(self._predictor[0][0].shape[1], dtype)
+        self._predictor_out = np.empty(self._predictor[-1][0].shape[0], dtype)
+        a = c.action_dim
+        self._mean, self._raw_log_std = self._predictor_out[:a], self._predictor_out[a:]
+        self._neg_log_std, self._scaled = np.empty(a, dtype), np.empty(a, dtype)
+        # squash_log_std's constants, negated, rounded to float32 as its float32 ops round them;
+        # as arrays, since NumPy takes a scalar operand at twice the cost of an array.
+        half_range = 0.5 * (c.log_std_max - c.log_std_min)
+        self._neg_half_range = np.full(a, -half_range, dtype)
+        self._neg_mid_log_std = np.full(a, -(c.log_std_min + half_range), dtype)
+        self._log_norm = dtype.type(a * HALF_LOG_2PI)
 
     def encode(self, obs: np.ndarray) -> np.ndarray:
-        """``z = e(s)`` of one flat float32 observation."""
-        return mlp_forward_numpy(self._encoder, obs)
+        """``z = e(s)`` of one flat float32 observation, as a new array (another dtype is cast)."""
+        h = _hidden_forward(self._encoder_hidden, np.asarray(obs, self._dtype))
+        weight, bias = self._encoder[-1]
+        z = np.dot(weight, h)
+        return np.add(z, bias, out=z)
 
     def log_prob(
         self, z: np.ndarray, action: np.ndarray, next_z: np.ndarray, prev_action: np.ndarray
     ) -> float:
         """``log q(a_t | z_t, z_{t+1}, a_{t-1})`` in nats for one step."""
-        out = mlp_forward_numpy(self._predictor, np.concatenate((z, next_z, prev_action)))
-        a = self._config.action_dim
-        mean, raw = out[:a], out[a:]
-        log_std = squash_log_std(raw, self._config.log_std_min, self._config.log_std_max)
-        scaled = (action - mean) * np.exp(-log_std)
-        return float(-0.5 * scaled.dot(scaled) - log_std.sum() - a * HALF_LOG_2PI)
+        inputs = np.concatenate((z, next_z, prev_action), out=self._predictor_input)
+        weight, bias = self._predictor[-1]
+        h = _hidden_forward(self._predictor_hidden, inputs)
+        out = np.dot(weight, h, out=self._predictor_out)
+        np.add(out, bias, out=out)
+        # -log_std of squash_log_std, (low + half_range) + half_range * tanh(raw), negated
+        # exactly: -(low + half_range) + -half_range * tanh(raw), bit for bit.
+        neg_log_std = np.tanh(self._raw_log_std, out=self._neg_log_std)
+        np.multiply(neg_log_std, self._neg_half_range, out=neg_log_std)
+        np.add(neg_log_std, self._neg_mid_log_std, out=neg_log_std)
+        # (action - mean) * exp(-log_std)
+        inv_std = np.exp(neg_log_std, out=self._scaled)
+        scaled = np.multiply(np.subtract(action, self._mean), inv_std, out=inv_std)
+        # -0.5 * scaled.dot(scaled) - log_std.sum() - a * HALF_LOG_2PI in float32 scalars. The
+        # sum stays np.sum's (a dot product with ones would cost half, but adds in another order
+        # and so moves the last bits, by more than 1e-6 of log q where log q is near zero).
+        sum_neg_log_std = np.add.reduce(neg_log_std, 0)
+        return float(-0.5 * scaled.dot(scaled) + sum_neg_log_std - self._log_norm)
 
     def encode_batch(self, obs: np.ndarray) -> np.ndarray:
         """``z = e(s)`` of a batch of flat float32 observations ``(B, obs_dim)``, one pass.
@@ -268,6 +308,33 @@ class NumpyEntropyModel:
         scaled = (action - mean) * np.exp(-log_std)
         log_prob = -0.5 * np.einsum("ij,ij->i", scaled, scaled) - log_std.sum(axis=1)
         return log_prob.astype(np.float64) - a * HALF_LOG_2PI
+
+
+_Hidden = list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+
+
+def _hidden_buffers(layers: Sequence[tuple[np.ndarray, np.ndarray]]) -> _Hidden:
+    """``(weight, bias, output buffer, zeros)`` of each hidden layer (all but the last)."""
+    hidden = []
+    for weight, bias in layers[:-1]:
+        dtype = np.result_type(weight, bias)
+        out = np.empty(weight.shape[0], dtype)
+        hidden.append((weight, bias, out, np.zeros_like(out)))
+    return hidden
+
+
+def _hidden_forward(hidden: _Hidden, x: np.ndarray) -> np.ndarray:
+    """One vector through ReLU layers, in place in their buffers; returns the last buffer.
+
+    ``ReLU(weight @ x + bias)`` as :func:`~terl_wrappers.layers.mlp_forward_numpy` computes it,
+    without allocating. ReLU takes the maximum with an array of zeros of the layer's size: with
+    the Python ``0.0`` (or a broadcast zero) NumPy's call costs twice as much.
+    """
+    for weight, bias, out, zero in hidden:
+        np.dot(weight, x, out=out)
+        np.add(out, bias, out=out)
+        x = np.maximum(out, zero, out=out)
+    return x
 
 
 @torch.no_grad()

@@ -152,13 +152,18 @@ class ActionNormalizer:
         half_range = np.where(self._bounded, self._half_range64, 1.0)
         self._center = np.where(self._bounded, self._center64, 0.0).astype(np.float32)
         self._inv_half_range = (1.0 / half_range).astype(np.float32)
+        self._one = np.ones(self.dim, np.float32)
+        self._minus_one = -self._one
+        # Bounds [-1, 1] (DMC's): (x - 0) * 1 is x, bit for bit, so __call__ only copies and clips.
+        self._unit = self._all_bounded and bool((self._center == 0).all())
+        self._unit = self._unit and bool((self._inv_half_range == 1).all())
 
     def __call__(self, action: Any) -> np.ndarray:
         """The action as a float32 vector in ``[-1, 1]`` (bounded dimensions)."""
-        scaled = (np.asarray(action, dtype=np.float32).reshape(-1) - self._center) * (
-            self._inv_half_range
-        )
-        return self._clip(scaled)
+        if self._unit:
+            return self._clip(np.array(action, dtype=np.float32).reshape(-1))
+        scaled = np.asarray(action, dtype=np.float32).reshape(-1) - self._center
+        return self._clip(np.multiply(scaled, self._inv_half_range, out=scaled))
 
     def batch(self, actions: Any) -> np.ndarray:
         """A batch of actions ``(B, *shape)`` as float32 rows ``(B, dim)`` in ``[-1, 1]``."""
@@ -186,5 +191,8 @@ class ActionNormalizer:
 
     def _clip(self, scaled: np.ndarray) -> np.ndarray:
         if self._all_bounded:
-            return np.clip(scaled, -1.0, 1.0, out=scaled)
+            # np.clip's minimum(maximum(x, -1), 1), NaN kept, at a third of its cost (the
+            # wrapper normalizes every step's action)
+            np.maximum(scaled, self._minus_one, out=scaled)
+            return np.minimum(scaled, self._one, out=scaled)
         return np.where(self._bounded, np.clip(scaled, -1.0, 1.0), scaled).astype(np.float32)

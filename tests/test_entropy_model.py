@@ -153,3 +153,40 @@ def test_trajectory_log_q_scores_every_step_with_a_next_state_one_step_episodes_
         trajectory_log_q(model, states, actions, [1, 3, 2])
     with pytest.raises(ValueError, match=">= 0"):
         trajectory_log_q(model, states, actions, [7, -1])
+
+
+def test_numpy_single_step_is_bit_for_bit_the_plain_numpy_forward():
+    # The buffered encode/log_prob against the allocating forward they replaced (weight @ x +
+    # bias, squash_log_std and the Gaussian in float32 operations): the same bits, and each
+    # latent a new array that later calls do not overwrite.
+    from terl_wrappers.layers import HALF_LOG_2PI, mlp_forward_numpy, squash_log_std
+
+    model = make_model(obs_dim=17, action_dim=6)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.05)  # nonzero biases
+    fast = NumpyEntropyModel(model)
+    config = model.config
+
+    def reference(obs, action, next_obs, prev):
+        z = mlp_forward_numpy(fast._encoder, obs)
+        next_z = mlp_forward_numpy(fast._encoder, next_obs)
+        out = mlp_forward_numpy(fast._predictor, np.concatenate((z, next_z, prev)))
+        mean, raw = out[:6], out[6:]
+        log_std = squash_log_std(raw, config.log_std_min, config.log_std_max)
+        scaled = (action - mean) * np.exp(-log_std)
+        return z, float(-0.5 * scaled.dot(scaled) - log_std.sum() - 6 * HALF_LOG_2PI)
+
+    rng = np.random.default_rng(0)
+    for i in range(300):
+        scale = 10.0 ** rng.uniform(-2, 2)
+        obs, next_obs = (rng.normal(size=(2, 17)) * scale).astype(np.float32)
+        action, prev = rng.uniform(-1, 1, (2, 6)).astype(np.float32)
+        z_ref, log_q_ref = reference(obs, action, next_obs, prev if i % 3 else prev * 0)
+        z, next_z = fast.encode(obs), fast.encode(next_obs)
+        assert z.dtype == np.float32 and z.tobytes() == z_ref.tobytes()
+        assert fast.log_prob(z, action, next_z, prev if i % 3 else prev * 0) == log_q_ref
+    first = fast.encode(np.zeros(17, np.float32))
+    kept = first.copy()
+    fast.encode(np.ones(17, np.float32))
+    np.testing.assert_array_equal(first, kept)

@@ -388,6 +388,29 @@ def test_asymmetric_action_bounds_are_normalized_from_the_space():
     np.testing.assert_allclose(normalize(env.action_space.high * 10), 1.0)
 
 
+def test_the_per_step_normalization_and_finite_check_match_numpy_bit_for_bit():
+    from terl_wrappers.wrappers.trajectory_entropy import all_finite
+
+    rng = np.random.default_rng(0)
+    unit = ActionNormalizer(spaces.Box(-1, 1, (6,), np.float64))  # DMC's bounds: no rescaling
+    wide = ActionNormalizer(spaces.Box(np.array([0.0, -2, -1]), np.array([1.0, 2, 1]), (3,), float))
+    for i in range(500):
+        for normalize, dim in ((unit, 6), (wide, 3)):
+            action = rng.uniform(-3, 3, dim)
+            if i % 5 == 0:
+                action[i % dim] = (np.nan, np.inf, -np.inf, -0.0, 1e30)[i // 5 % 5]
+            copy = action.copy()
+            got = normalize(action)
+            scaled = (action.astype(np.float32) - normalize._center) * normalize._inv_half_range
+            assert got.tobytes() == np.clip(scaled, -1.0, 1.0).tobytes()
+            assert got is not action and np.array_equal(action, copy, equal_nan=True)
+            assert all_finite(got) == bool(np.isfinite(got).all())
+    tricky = [np.zeros(0, np.float32), np.full(3, 3e38, np.float32), np.array([1e308, 1e308])]
+    tricky += [np.array([1.0, np.inf]), np.ones((2, 2)), np.full(300, np.nan, np.float32)]
+    for x in tricky:
+        assert all_finite(x) == bool(np.isfinite(x).all())
+
+
 def test_dict_observations_are_flattened_for_the_encoder():
     import shimmy
 

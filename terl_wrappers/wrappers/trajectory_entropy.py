@@ -53,6 +53,18 @@ def check_action_shape(action: Any, space: gym.spaces.Box) -> None:
         raise ValueError(f"action of shape {shape} for an action space of shape {space.shape}")
 
 
+def all_finite(x: np.ndarray) -> bool:
+    """``bool(np.isfinite(x).all())`` for a float array; for a small one at a third of its cost.
+
+    A finite sum of the entries as Python floats proves every entry finite (a NaN or an infinity
+    makes the sum NaN or infinite). Float32 entries cannot overflow that sum; where it is not
+    finite for another reason (float64 entries near their range) the entries are tested one by one.
+    """
+    if x.ndim == 1 and x.size <= 256:  # beyond a few hundred, tolist costs more than the ufuncs
+        return math.isfinite(sum(x.tolist())) or bool(np.isfinite(x).all())
+    return bool(np.isfinite(x).all())
+
+
 def scored_action_space(action_space: gym.Space[Any], config: TerlConfig) -> gym.spaces.Box:
     """The Box whose bounds the wrapper normalizes actions by: the env's, or ``action_bounds``.
 
@@ -63,7 +75,7 @@ def scored_action_space(action_space: gym.Space[Any], config: TerlConfig) -> gym
     """
     if not isinstance(action_space, gym.spaces.Box):
         raise TypeError(
-            f"TERL scores continuous actions: the action space must be a Box, got {action_space}"
+            f"TERL scores continuous actions: it needs a Box action space, got {action_space}"
         )
     if config.action_bounds is None:
         if not (np.isfinite(action_space.low).all() and np.isfinite(action_space.high).all()):
@@ -288,16 +300,18 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
                 if self._episode_length == 0
                 else "the episode ended (terminated or truncated): call reset() before step()"
             )
-        check_action_shape(action, self.action_space)
+        if np.shape(action) != self._normalize_action.shape:  # the scored space's shape
+            check_action_shape(action, self.action_space)
         normalized = self._normalize_action(action)
+        action_ok = all_finite(normalized)
         obs, reward, terminated, truncated, info = self.env.step(action)
         raw_reward = float(reward)
         next_flat = self._flatten(obs)
-        next_ok = bool(np.isfinite(next_flat).all())
+        next_ok = all_finite(next_flat)
         alpha = self.trainer.alpha
         bonus_on = self.trainer.bonus_on  # none before the first update, by default
 
-        skipped = self._skip_reason(next_ok, raw_reward, normalized)
+        skipped = self._skip_reason(next_ok, raw_reward, action_ok)
         log_q = bits = math.nan
         bonus = 0.0
         if skipped is None:
@@ -323,7 +337,7 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
 
         shaped = raw_reward + bonus
         self._flat_obs, self._obs_ok = next_flat, next_ok
-        self._prev_action = normalized if np.isfinite(normalized).all() else self._zero_action
+        self._prev_action = normalized if action_ok else self._zero_action
         self._episode_raw += raw_reward
         self._episode_shaped += shaped
         self._episode_length += 1
@@ -414,7 +428,7 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
     # ------------------------------------------------------------------------------- helpers
     def _begin_episode(self, obs: Any) -> None:
         self._flat_obs = None if obs is None else self._flatten(obs)
-        self._obs_ok = self._flat_obs is not None and bool(np.isfinite(self._flat_obs).all())
+        self._obs_ok = self._flat_obs is not None and all_finite(self._flat_obs)
         self._z = None
         self._prev_action = self._zero_action
         self._episode_raw = 0.0
@@ -423,13 +437,13 @@ class TrajectoryEntropyWrapper(gym.Wrapper[Any, Any, Any, Any], gym.utils.Record
         self._episode_scored = 0
         self._episode_length = 0
 
-    def _skip_reason(self, next_ok: bool, raw_reward: float, action: np.ndarray) -> str | None:
+    def _skip_reason(self, next_ok: bool, raw_reward: float, action_ok: bool) -> str | None:
         if not self._obs_ok:
             return SKIP_OBS_BEFORE
         if not next_ok:
             return SKIP_OBS_AFTER
         if not math.isfinite(raw_reward):
             return SKIP_REWARD
-        if not np.isfinite(action).all():
+        if not action_ok:
             return SKIP_ACTION
         return None
