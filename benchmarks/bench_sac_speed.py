@@ -27,6 +27,14 @@ Runs are interleaved (A B C A B C ...) so that machine noise hits all alike; the
 median per contender, the ratios of the medians (sac / CleanRL, sac_terl / CleanRL, the baselines
 / sac.py) against their targets, and the same ratio within each repeat, whose spread shows how
 much the machine drifted.
+
+Beside the speed, each contender's arithmetic rate: its matrix-product FLOPs per env step
+(``update_flops.flops_per_step()``, counted before the timed runs; a ``--baseline`` tree's
+scripts are given this tree's counts) times its env steps per second, in GFLOP/s, and per repeat
+that rate over sac.py's in the same repeat. sac_terl.py's goal is at least
+``ARITHMETIC_GOAL`` (0.85) of sac.py's rate in every repeat; the line under the table says
+whether each repeat met it.
+
 Each keeps its own update schedule: CleanRL updates the actor twice every second step and the
 targets every step; the project scripts (the TERL paper's table) once and every second step.
 ``--threads N`` sets OMP_NUM_THREADS and MKL_NUM_THREADS for all of them (and the scripts'
@@ -36,14 +44,16 @@ Run, from the repository root (needs the ``sb3`` extra: CleanRL uses SB3's Repla
 
     python benchmarks/bench_sac_speed.py [--steps 3000] [--learning-starts 2000] [--repeats 3]
         [--threads 1] [--only sac.py sac_lzsac.py sac_rpc.py] [--baseline TREE]
-        [--device cuda]
+        [--device cuda] [--results FILE]
 
 ``--baseline TREE`` adds the sac.py and sac_terl.py of another tree of the project (say
 ``git archive <commit> | tar -x -C TREE``), importing that tree's package, to compare two
 versions side by side in one run.
 
 The table is printed and appended, with date, machine and command, to
-``benchmarks/results/sac_speed.md``.
+``benchmarks/results/sac_speed.md`` (or ``--results FILE``). CleanRL's script is fetched only
+when it runs (``--only`` without it needs no network). The smallest run, e.g.
+``--steps 150 --learning-starts 256 --repeats 1 --only sac.py sac_terl.py``, takes seconds.
 """
 
 from __future__ import annotations
@@ -64,6 +74,7 @@ from pathlib import Path
 
 import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+from update_flops import flops_per_step
 
 ROOT = Path(__file__).resolve().parents[1]
 CACHE = ROOT / "benchmarks" / ".cache"
@@ -76,6 +87,9 @@ TAG = "charts/SPS"  # logged by all three at the end of a logging iteration
 
 CLEANRL = "CleanRL sac_continuous_action.py"
 SAC = "sac.py"
+TERL = "sac_terl.py"
+ARITHMETIC_GOAL = 0.85
+"""sac_terl.py's arithmetic rate (GFLOP/s) over sac.py's, wanted in every repeat."""
 CLEANRL_VERSION = "1.2.0"
 CLEANRL_WHEEL = f"cleanrl-{CLEANRL_VERSION}-py3-none-any.whl"
 CLEANRL_MEMBER = "cleanrl/sac_continuous_action.py"
@@ -167,6 +181,7 @@ class Contender:
     target: float | None  # the wanted speed ratio; None for CleanRL itself
     against: str = CLEANRL  # the contender the target ratio is measured against
     env: dict[str, str] = field(default_factory=dict)  # more environment variables
+    flops_key: str = "cleanrl"  # its key in update_flops.flops_per_step()
 
 
 def cleanrl_source() -> str:
@@ -229,10 +244,10 @@ def contenders(
 
     runs = [
         Contender(CLEANRL, cleanrl, None),
-        Contender(SAC, project("sac"), 2.0),
-        Contender("sac_terl.py", project("sac_terl"), 1.5),
-        Contender("sac_lzsac.py", project("sac_lzsac"), 0.6, against=SAC),
-        Contender("sac_rpc.py", project("sac_rpc"), 0.6, against=SAC),
+        Contender(SAC, project("sac"), 2.0, flops_key=SAC),
+        Contender(TERL, project("sac_terl"), 1.5, flops_key=TERL),
+        Contender("sac_lzsac.py", project("sac_lzsac"), 0.6, against=SAC, flops_key="sac_lzsac.py"),
+        Contender("sac_rpc.py", project("sac_rpc"), 0.6, against=SAC, flops_key="sac_rpc.py"),
     ]
     if baseline is not None:
         # PYTHONPATH comes before the editable install: the scripts import the baseline's code.
@@ -244,6 +259,7 @@ def contenders(
                     project(name, baseline),
                     None,
                     env=imports,
+                    flops_key=f"{name}.py",  # this tree's count: the same algorithm
                 )
             )
     return runs
@@ -281,32 +297,60 @@ def run_once(contender: Contender, total: int, span: tuple[int, int], env: dict[
     return (end - start) / (wall[end] - wall[start])
 
 
-def table(runs: list[Contender], sps: dict[str, list[float]]) -> str:
-    """Markdown: median SPS per contender, its ratios to CleanRL's and sac.py's, its target."""
+def table(runs: list[Contender], sps: dict[str, list[float]], flops: dict[str, float]) -> str:
+    """Markdown: per contender its median SPS, its ratios to CleanRL's and sac.py's, its target,
+    and its arithmetic rate (``flops`` per env step times SPS), with the goal's verdict below."""
     medians = {name: statistics.median(values) for name, values in sps.items()}
+    by_name = {contender.name: contender for contender in runs}
+    # GFLOP/s of every repeat: FLOPs per env step times that repeat's env steps per second.
+    rates = {
+        name: [flops[by_name[name].flops_key] * value / 1e9 for value in values]
+        for name, values in sps.items()
+    }
 
     def ratio(name: str, against: str) -> str:
         return f"{medians[name] / medians[against]:.2f}x" if against in medians else "-"
 
+    def paired(mine: list[float], theirs: list[float]) -> str:
+        # Runs of one repeat ran next to each other, so these pairs share the machine's mood.
+        return ", ".join(f"{a / b:.2f}" for a, b in zip(mine, theirs, strict=True))
+
     lines = [
-        "| contender | median SPS | runs | vs CleanRL | vs sac.py | target | per-repeat ratios |",
-        "|---|---:|---|---:|---:|---|---|",
+        "| contender | median SPS | runs | vs CleanRL | vs sac.py | target | per-repeat ratios "
+        "| GFLOP per env step | median GFLOP/s | GFLOP/s per repeat "
+        "| GFLOP/s vs sac.py per repeat |",
+        "|---|---:|---|---:|---:|---|---|---:|---:|---|---|",
     ]
     for contender in runs:
         name, target, against = contender.name, contender.target, contender.against
-        verdict, paired = "-", "-"
+        verdict, per_repeat = "-", "-"
         if target is not None and against in medians:
             met = medians[name] / medians[against] >= target
             short = "CleanRL" if against == CLEANRL else against
             verdict = f"{target:.1f}x {short} ({'met' if met else 'missed'})"
-            # Runs of one repeat ran next to each other, so these pairs share the machine's mood.
-            paired = ", ".join(
-                f"{mine / theirs:.2f}" for mine, theirs in zip(sps[name], sps[against], strict=True)
-            )
+            per_repeat = paired(sps[name], sps[against])
         values = ", ".join(f"{value:.1f}" for value in sps[name])
+        per_step = flops[contender.flops_key] / 1e9
+        rate_values = ", ".join(f"{value:.1f}" for value in rates[name])
+        versus_sac = paired(rates[name], rates[SAC]) if SAC in rates and name != SAC else "-"
         lines.append(
             f"| {name} | {medians[name]:.1f} | {values} | {ratio(name, CLEANRL)} | "
-            f"{ratio(name, SAC)} | {verdict} | {paired} |"
+            f"{ratio(name, SAC)} | {verdict} | {per_repeat} | {per_step:.3f} | "
+            f"{per_step * medians[name]:.1f} | {rate_values} | {versus_sac} |"
+        )
+    if SAC in rates and TERL in rates:
+        terl_ratios = [a / b for a, b in zip(rates[TERL], rates[SAC], strict=True)]
+        missed = [i + 1 for i, value in enumerate(terl_ratios) if value < ARITHMETIC_GOAL]
+        verdict = (
+            "met in every repeat"
+            if not missed
+            else f"missed in repeat{'s' if len(missed) > 1 else ''} "
+            + ", ".join(str(i) for i in missed)
+        )
+        lines.append(
+            f"\n{TERL}'s arithmetic rate over {SAC}'s, per repeat: "
+            f"{', '.join(f'{value:.2f}' for value in terl_ratios)} "
+            f"(goal: at least {ARITHMETIC_GOAL} in every repeat; {verdict})."
         )
     return "\n".join(lines)
 
@@ -335,19 +379,21 @@ def report(body: str, args: argparse.Namespace, span: tuple[int, int]) -> str:
         f"- {ENV_ID}, batch {BATCH_SIZE}, learning_starts {args.learning_starts}, "
         f"{args.steps} update steps per run, SPS over TensorBoard steps {span[0]}..{span[1]}, "
         f"median of {args.repeats} interleaved repeats\n"
+        f"- GFLOP per env step: matrix products counted by `update_flops.flops_per_step()` "
+        f"(CleanRL: its schedule rebuilt with its shapes); GFLOP/s = that times SPS\n"
         f"- Command: `{shlex.join(['python', *sys.argv])}`\n\n"
         f"{body}\n"
     )
 
 
-def append_results(text: str) -> None:
-    if not RESULTS.is_file():
-        RESULTS.parent.mkdir(parents=True, exist_ok=True)
-        RESULTS.write_text(
+def append_results(text: str, results: Path = RESULTS) -> None:
+    if not results.is_file():
+        results.parent.mkdir(parents=True, exist_ok=True)
+        results.write_text(
             "# SAC training speed against CleanRL\n\n"
             "Appended by `benchmarks/bench_sac_speed.py` (its docstring says what is measured).\n"
         )
-    with RESULTS.open("a") as out:
+    with results.open("a") as out:
         out.write(f"\n{text}")
 
 
@@ -376,6 +422,13 @@ def main() -> None:
         default="cpu",
         help="where every contender trains (CleanRL's --cuda, the scripts' --device)",
     )
+    parser.add_argument(
+        "--results",
+        type=Path,
+        default=RESULTS,
+        metavar="FILE",
+        help=f"the Markdown file the report is appended to (default {RESULTS.relative_to(ROOT)})",
+    )
     args = parser.parse_args()
     if args.device == "cuda" and not torch.cuda.is_available():
         parser.error("--device cuda: no CUDA device here")
@@ -388,7 +441,6 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory(prefix="bench_sac_speed_cleanrl_") as tmp:
         script = Path(tmp) / "sac_continuous_action.py"
-        script.write_text(patch(cleanrl_source()))
         baseline = args.baseline.resolve() if args.baseline is not None else None
         runs = contenders(script, args.learning_starts, args.threads, baseline, args.device)
         if args.only:
@@ -396,6 +448,12 @@ def main() -> None:
             if unknown:
                 parser.error(f"--only: unknown contenders {sorted(unknown)}")
             runs = [contender for contender in runs if contender.name in args.only]
+        if any(contender.name == CLEANRL for contender in runs):
+            script.write_text(patch(cleanrl_source()))
+        # The arithmetic of one env step of each script (and of CleanRL's schedule), counted
+        # in this process before any timing, from short real runs of the scripts' own loops.
+        scripts = sorted({c.flops_key for c in runs} - {"cleanrl"}) or [SAC]
+        flops = flops_per_step(ENV_ID, scripts)
         sps: dict[str, list[float]] = {contender.name: [] for contender in runs}
         total = args.learning_starts + args.steps
         for repeat in range(args.repeats):
@@ -407,9 +465,9 @@ def main() -> None:
                     flush=True,
                 )
 
-    text = report(table(runs, sps), args, span)
+    text = report(table(runs, sps, flops), args, span)
     print(f"\n{text}")
-    append_results(text)
+    append_results(text, args.results)
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ actor at s', both target critics, both critics with their backward), and every s
 actor updates (the actor and both critics with the backward through the critics' weights, as
 CleanRL does not freeze them, then the actor again without gradient for the temperature).
 
-    python benchmarks/update_flops.py [--env-id dm_control/cheetah-run-v0]
+    python benchmarks/update_flops.py [--env-id dm_control/cheetah-run-v0] [--scripts sac.py ...]
 
 Prints a Markdown table; nothing is written. ``flops_per_step()`` is what
 ``bench_sac_speed.py`` multiplies by each script's steps per second.
@@ -28,7 +28,7 @@ import importlib.util
 import io
 import sys
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import torch
@@ -62,15 +62,20 @@ def _load_script(script: str):
 SHORT, LONG = 4, 12
 
 
-def script_flops(script: str, env_id: str, output_dir: str) -> tuple[float, int, int]:
-    """(FLOPs per env step, obs dim, action dim) of a project script, from two real runs."""
+def script_flops(script: str, env_id: str, output_dir: str) -> float:
+    """FLOPs per env step of a project script, from two real runs.
+
+    A first, uncounted short run warms what the code does once per process (the critics' head
+    checks its fast backward against the batched product at its first call), so that both
+    counted runs do the same per-step work.
+    """
     module = _load_script(script)
     totals = []
-    for extra in (SHORT, LONG):
+    for run, extra in enumerate((SHORT, SHORT, LONG)):
         args = module.Args(
             env_id=env_id,
             output_dir=output_dir,
-            run_name=f"{script[:-3]}-{extra}",
+            run_name=f"{script[:-3]}-{run}-{extra}",
             progress=False,
             learning_starts=BATCH,
             batch_size=BATCH,
@@ -83,22 +88,27 @@ def script_flops(script: str, env_id: str, output_dir: str) -> tuple[float, int,
         )
         with contextlib.redirect_stdout(io.StringIO()):  # the scripts' own reports
             totals.append(count(lambda args=args: module.main(args)))
-    probe = module.Args(env_id=env_id)
+    return (totals[2] - totals[1]) / (LONG - SHORT)
+
+
+def flops_per_step(
+    env_id: str = "dm_control/cheetah-run-v0", scripts: Sequence[str] = SCRIPTS
+) -> dict[str, float]:
+    """FLOPs per env step of CleanRL's schedule (key ``"cleanrl"``) and of each of ``scripts``
+    (file names in ``cleanrl_scripts/``, keyed so)."""
+    unknown = sorted(set(scripts) - set(SCRIPTS))
+    if unknown:
+        raise ValueError(f"unknown scripts {unknown}; known: {', '.join(SCRIPTS)}")
     from terl_wrappers.envs import make_env
 
-    env = make_env(probe.env_id)
+    env = make_env(env_id)
     obs_dim, action_dim = env.observation_space.shape[0], env.action_space.shape[0]
     env.close()
-    return (totals[1] - totals[0]) / (LONG - SHORT), obs_dim, action_dim
-
-
-def flops_per_step(env_id: str = "dm_control/cheetah-run-v0") -> dict[str, float]:
-    """FLOPs per env step of CleanRL's schedule (key ``"cleanrl"``) and of each script."""
     torch.manual_seed(0)
     flops: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as output_dir:
-        for script in SCRIPTS:
-            flops[script], obs_dim, action_dim = script_flops(script, env_id, output_dir)
+        for script in scripts:
+            flops[script] = script_flops(script, env_id, output_dir)
     return {"cleanrl": cleanrl_flops(obs_dim, action_dim), **flops}
 
 
@@ -139,8 +149,11 @@ def cleanrl_flops(obs_dim: int, action_dim: int) -> float:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env-id", default="dm_control/cheetah-run-v0")
+    parser.add_argument(
+        "--scripts", nargs="+", default=list(SCRIPTS), choices=SCRIPTS, help="scripts to count"
+    )
     args = parser.parse_args(argv)
-    flops = flops_per_step(args.env_id)
+    flops = flops_per_step(args.env_id, args.scripts)
     cleanrl = flops["cleanrl"]
     print(f"{args.env_id}: batch {BATCH}, hidden {HIDDEN}\n")
     print("| code | GFLOP per env step | vs CleanRL |\n|---|---:|---:|")

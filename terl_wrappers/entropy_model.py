@@ -27,6 +27,7 @@ from terl_wrappers.layers import (
     gaussian_log_prob,
     linear_layers,
     mlp,
+    mlp_forward,
     mlp_forward_numpy_batch,
     squash_log_std,
 )
@@ -125,13 +126,13 @@ class TrajectoryEntropyModel(nn.Module):
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
         """The latent state ``z = e(s)`` of a batch of flat observations."""
-        return self.encoder(obs)
+        return mlp_forward(self.encoder, obs)
 
     def predict(
         self, z: torch.Tensor, next_z: torch.Tensor, prev_action: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and bounded log standard deviation of ``q(. | z_t, z_{t+1}, a_{t-1})``."""
-        out = self.predictor(torch.cat([z, next_z, prev_action], dim=-1))
+        out = mlp_forward(self.predictor, torch.cat([z, next_z, prev_action], dim=-1))
         mean, raw_log_std = out.chunk(2, dim=-1)
         log_std = squash_log_std(raw_log_std, self.config.log_std_min, self.config.log_std_max)
         return mean, log_std

@@ -48,6 +48,26 @@ def mlp(in_dim: int, hidden_dim: int, out_dim: int, num_layers: int) -> nn.Seque
     return nn.Sequential(*layers)
 
 
+def mlp_forward(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """``net(x)`` for a batch ``(B, in_dim)`` through an :func:`mlp`, without the module calls.
+
+    A ``Linear`` of a 2-D input is ``torch.addmm(bias, x, weight.t())`` and an in-place ``ReLU``
+    is ``torch.relu_``; calling those directly runs the same operations (the same values and
+    gradients, bit for bit) and skips two Python calls per layer, which a training step pays a
+    few times. Any other layer, or an input that is not 2-D, goes through the modules.
+    """
+    if x.dim() != 2:
+        return net(x)
+    for module in net:
+        if type(module) is nn.Linear and module.bias is not None:
+            x = torch.addmm(module.bias, x, module.weight.t())
+        elif type(module) is nn.ReLU and module.inplace:
+            x = torch.relu_(x)
+        else:
+            x = module(x)
+    return x
+
+
 def squash_log_std(raw: _ArrayOrTensor, low: float, high: float) -> _ArrayOrTensor:
     """Map an unbounded network output smoothly into ``[low, high]`` (tanh, as pytorch_sac).
 

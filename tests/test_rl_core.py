@@ -58,6 +58,74 @@ def test_twin_q_gradients_match_autograd_of_the_plain_computation():
     torch.testing.assert_close(grad_fused, action.grad)
 
 
+def _plain_twin_q(q: TwinQ, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    """TwinQ's forward as one plain ``baddbmm`` per layer, all through autograd."""
+    h = torch.cat([obs, action], dim=-1).expand(q.num_critics, -1, -1)
+    for layer, (weight, bias) in enumerate(zip(q.weights, q.biases, strict=True)):
+        h = torch.baddbmm(bias, h.relu_() if layer else h, weight)
+    return h.squeeze(-1)
+
+
+def _bits(t: torch.Tensor) -> bytes:
+    return t.detach().contiguous().numpy().tobytes()
+
+
+@pytest.mark.parametrize("batch", [256, 7])
+@pytest.mark.parametrize("frozen", [False, True])
+def test_twin_q_values_and_gradients_are_plain_autograd_bit_for_bit(batch, frozen):
+    # The head's own backward (an outer product, per-member products) changes no bit of the
+    # values or of any gradient: a seeded run trains the same weights as before it.
+    torch.manual_seed(2)
+    q = TwinQ(obs_dim=17, action_dim=6)
+    q.requires_grad_(not frozen)
+    obs = torch.randn(batch, 17)
+    weights = torch.linspace(-1.0, 1.0, batch)
+    results = []
+    for forward in (q, lambda o, a: _plain_twin_q(q, o, a)):
+        for _ in range(2):  # the first call of a shape checks the fast paths; the second uses them
+            action = torch.linspace(-0.9, 0.9, batch * 6).view(batch, 6).requires_grad_(True)
+            q.zero_grad(set_to_none=True)
+            values = forward(obs, action)
+            ((values.min(0).values * weights).sum() + values.square().mean()).backward()
+            grads = [] if frozen else [p.grad for p in q.parameters()]
+            results.append([_bits(values), _bits(action.grad), *map(_bits, grads)])
+    assert results[0] == results[2] and results[1] == results[2]
+
+
+def test_twin_q_head_falls_back_to_the_batched_product_where_a_fast_path_differs():
+    from terl_wrappers.rl import networks
+
+    calls = []
+
+    def reference():
+        calls.append("reference")
+        return torch.ones(3)
+
+    def fast(value):
+        def run():
+            calls.append("fast")
+            return torch.full((3,), value)
+
+        return run
+
+    tensor = torch.zeros(4, 5)
+    signature = ("test-differs", tensor)
+    first = networks._same_as(signature, fast(2.0), reference)
+    second = networks._same_as(signature, fast(2.0), reference)
+    assert torch.equal(first, torch.ones(3)) and torch.equal(second, torch.ones(3))
+    assert calls == ["reference", "fast", "reference"]  # checked once, then never fast
+    calls.clear()
+    signature = ("test-same", tensor)
+    networks._same_as(signature, fast(1.0), reference)
+    networks._same_as(signature, fast(1.0), reference)
+    assert calls == ["reference", "fast", "fast"]  # checked once, then fast only
+    # -0.0 equals 0.0 but is not the same bits: no fast path
+    zero = torch.zeros(3)
+    signature = ("test-signed-zero", tensor)
+    for _ in range(2):
+        assert not networks._same_as(signature, lambda: -zero, lambda: zero).signbit().any()
+
+
 def test_squashed_gaussian_log_prob_matches_torch_tanh_transform():
     torch.manual_seed(0)
     actor = SquashedGaussianActor(input_dim=4, action_dim=3, hidden_dim=32)

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
+from typing import Any
 
 import torch
 from torch import nn
 
-from terl_wrappers.layers import mlp, squash_log_std
+from terl_wrappers.layers import mlp, mlp_forward, squash_log_std
 
 
 class SquashedGaussianActor(nn.Module):
@@ -55,7 +57,7 @@ class SquashedGaussianActor(nn.Module):
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and bounded log standard deviation of the pre-tanh Gaussian."""
-        mean, raw_log_std = self.net(x).chunk(2, dim=-1)
+        mean, raw_log_std = mlp_forward(self.net, x).chunk(2, dim=-1)
         return mean, squash_log_std(raw_log_std, self.log_std_min, self.log_std_max)
 
     def sample(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -213,9 +215,104 @@ class TwinQ(nn.Module):
         # The shared input is broadcast to every member (a view, not a copy), so every layer is
         # one batched product whose output is contiguous, with the bias added in the same call.
         h = torch.cat([obs, action], dim=-1).expand(self.num_critics, -1, -1)
+        last = len(self.weights) - 1
         for layer, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
-            h = torch.baddbmm(bias, h.relu_() if layer else h, weight)
+            if layer:
+                h = h.relu_()
+            if layer == last and torch.is_grad_enabled() and h.shape[-2] >= _SCALAR_HEAD_MIN_ROWS:
+                # The one-column head with a cheaper backward; the same forward and gradients.
+                h = _ScalarHead.apply(bias, h, weight)
+            else:
+                h = torch.baddbmm(bias, h, weight)
         return h.squeeze(-1)
+
+
+_SCALAR_HEAD_MIN_ROWS = 64
+"""Batches from which :class:`_ScalarHead` is used: below, its own cost as a Python autograd
+function (about 0.1 ms a call on the project's CPU) is more than its backward saves."""
+
+
+class _ScalarHead(torch.autograd.Function):
+    """``torch.baddbmm(bias, h, weight)`` for the critics' one-column head, with a faster backward.
+
+    Autograd's backward of that call is two batched products of a single column or a single
+    inner dimension, which torch's batched CPU path runs at about 1 GFLOP/s (on the project's
+    CPU, at batch 256: about 200 and 300 us, against 15 us for the element-wise multiply and 40
+    for the two products below). Here the input's gradient is the outer product as an
+    element-wise multiply (each element is one product either way) and the weight's gradient
+    one matrix-vector product per member. Each is used only where, at its first call for a
+    given shape and memory layout, it gave the batched call's result bit for bit on this
+    machine (:func:`_same_as`); else the batched call runs. The bias's gradient is left to
+    autograd, which reduces the broadcast gradient as it does for ``baddbmm``. The forward is
+    the same call, so the values, the gradients and a seeded run's numbers are those of plain
+    autograd.
+    """
+
+    @staticmethod
+    def forward(
+        ctx: Any, bias: torch.Tensor, h: torch.Tensor, weight: torch.Tensor
+    ) -> torch.Tensor:
+        ctx.save_for_backward(h, weight)
+        return torch.baddbmm(bias, h, weight)
+
+    @staticmethod
+    def backward(
+        ctx: Any, grad: torch.Tensor
+    ) -> tuple[torch.Tensor | None, torch.Tensor | None, torch.Tensor | None]:
+        h, weight = ctx.saved_tensors
+        need_bias, need_h, need_weight = ctx.needs_input_grad
+        grad_h = grad_weight = None
+        if need_h:  # (C, B, 1) x (C, 1, D): an outer product per member
+            grad_h = _same_as(
+                ("outer", grad, weight),
+                lambda: grad * weight.transpose(1, 2),
+                lambda: grad.bmm(weight.transpose(1, 2)),
+            )
+        if need_weight:  # (C, D, B) x (C, B, 1): a matrix-vector product per member
+            grad_weight = _same_as(
+                ("column", h, grad),
+                lambda: _per_member_mm(h.transpose(1, 2), grad),
+                lambda: h.transpose(1, 2).bmm(grad),
+            )
+        return grad if need_bias else None, grad_h, grad_weight
+
+
+def _per_member_mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a.bmm(b)`` as one ``torch.mm`` per member (batch entry)."""
+    out = a.new_empty(a.shape[0], a.shape[1], b.shape[2])
+    for member in range(a.shape[0]):
+        torch.mm(a[member], b[member], out=out[member])
+    return out
+
+
+_FAST_IS_EXACT: dict[tuple[Any, ...], bool] = {}
+"""Per shape and layout: whether a fast path of :class:`_ScalarHead` matched its reference."""
+
+
+def _same_as(
+    signature: tuple[Any, ...],
+    fast: Callable[[], torch.Tensor],
+    reference: Callable[[], torch.Tensor],
+) -> torch.Tensor:
+    """``fast()`` where it has given ``reference()`` bit for bit, else ``reference()``.
+
+    The first call for a ``signature`` (a name and the tensors whose shape, memory layout,
+    dtype and device pick the kernels) computes both and keeps the answer: matrix kernels sum
+    in an order fixed by those, not by the values, so one comparison on real data settles it
+    (a first call on NaNs finds them unequal and keeps the reference).
+    """
+    name, *tensors = signature
+    key = (name, *((t.shape, t.stride(), t.dtype, t.device) for t in tensors))
+    exact = _FAST_IS_EXACT.get(key)
+    if exact is None:
+        expected, got = reference(), fast()
+        _FAST_IS_EXACT[key] = bool(
+            expected.shape == got.shape
+            and torch.equal(expected, got)
+            and torch.equal(expected.signbit(), got.signbit())
+        )
+        return expected
+    return fast() if exact else reference()
 
 
 @torch.no_grad()
