@@ -3,12 +3,14 @@ CSVs and sweep state."""
 
 from __future__ import annotations
 
+import csv
+import io
 import os
 import re
 import tempfile
 import threading
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -43,6 +45,54 @@ def unreadable(path: str | os.PathLike[str], what: str, reason: str) -> Unreadab
         'policy file runs/a/model.pt cannot be read: it is empty (0 bytes)'
     """
     return UnreadableFileError(f"{what} {path} cannot be read: {reason}", path)
+
+
+def write_csv_rows(
+    path: str | os.PathLike[str], columns: Sequence[str], rows: Iterable[Sequence[str]]
+) -> Path:
+    """Write a results CSV, header first, one line per row (``\\n``), replacing ``path``
+    atomically; returns its path."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(columns)
+    writer.writerows(rows)
+    return atomic_write_text(path, buffer.getvalue())
+
+
+def read_csv_rows(
+    path: str | os.PathLike[str],
+    columns: Sequence[str],
+    kind: str,
+    *,
+    written_by: str,
+    text: str | None = None,
+) -> list[dict[str, str]]:
+    """The rows of a results CSV whose header is ``columns``, each a dict of its cells.
+
+    Args:
+        path: The CSV.
+        columns: Its header, in order.
+        kind: What it holds, as the messages name it (``"compression"``).
+        written_by: The command that writes it, as the messages name it (``"terl compress"``).
+        text: The file's text, where the caller has read it already.
+
+    Raises:
+        FileNotFoundError: If there is no such file.
+        ValueError: If its header is not ``columns`` (another CSV, e.g. another kind's).
+    """
+    path = Path(path)
+    if text is None:
+        if not path.is_file():
+            raise FileNotFoundError(f"{kind} results not found: {path} is not a file")
+        with path.open(newline="") as f:
+            text = f.read()
+    reader = csv.DictReader(io.StringIO(text))
+    if tuple(reader.fieldnames or ()) != tuple(columns):
+        raise ValueError(
+            f"{path} is not a {kind} CSV: its columns are {reader.fieldnames}, expected "
+            f"{list(columns)}; pass the CSV that {written_by} wrote"
+        )
+    return list(reader)
 
 
 def _umask() -> int:

@@ -15,7 +15,7 @@ import torch
 
 from terl_wrappers import make_env
 from terl_wrappers.analysis import perturbations as registry
-from terl_wrappers.analysis import plots, robustness, tables
+from terl_wrappers.analysis import plots, robustness, robustness_store, tables
 from terl_wrappers.analysis.robustness import EpisodeResult
 from terl_wrappers.rl import Policy, SquashedGaussianActor, save_policy
 from terl_wrappers.wrappers import perturbations as wrappers
@@ -231,7 +231,7 @@ def test_tables_and_curves_of_any_perturbation_place_the_baseline_at_its_identit
     with pytest.raises(ValueError, match="unknown perturbation 'gust'"):
         tables.performance_kept_table(rows, "gust")
     csv_path = tmp_path / "r.csv"
-    robustness._write_all(csv_path, rows)
+    robustness_store.write_results(csv_path, rows)
     text = tables.write_tables(tmp_path / "t.md", robustness=csv_path).read_text()
     assert text.index("kept under friction change") < text.index("kept under action delay")
     assert "## Performance kept under wind" in text

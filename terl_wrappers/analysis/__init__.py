@@ -4,7 +4,9 @@ Each module is usable on its own and from the ``terl`` command (:mod:`terl_wrapp
 
 * :mod:`~terl_wrappers.analysis.robustness`: zero-shot evaluation under perturbations (the
   paper's mass, action noise and observation noise grids, or the stress grid of every
-  perturbation of :mod:`~terl_wrappers.analysis.perturbations`), into a tidy, resumable CSV;
+  perturbation of :mod:`~terl_wrappers.analysis.perturbations`), into a tidy, resumable CSV
+  (:mod:`~terl_wrappers.analysis.robustness_store`), summarized as the paper's curves and
+  tables (:mod:`~terl_wrappers.analysis.robustness_aggregation`);
 * :mod:`~terl_wrappers.analysis.compression`: the paper's bzip2 compressibility of state-action
   trajectories;
 * :mod:`~terl_wrappers.analysis.smoothness`: smoothness and regularity of action trajectories;
@@ -33,11 +35,16 @@ from terl_wrappers.analysis.compression import (
     summarize_compression,
 )
 from terl_wrappers.analysis.perturbations import (
+    ACTION_NOISE_SIGMAS,
     GRIDS,
+    MASS_SCALES,
+    OBSERVATION_NOISE_SIGMAS,
+    PAPER_GRIDS,
     PERTURBATIONS,
     STRESS_GRIDS,
     STRESS_LEVELS,
     Perturbation,
+    resolve_perturbations,
 )
 from terl_wrappers.analysis.plots import (
     plot_action_trajectories,
@@ -46,17 +53,9 @@ from terl_wrappers.analysis.plots import (
     plot_robustness,
     plot_smoothness,
 )
-from terl_wrappers.analysis.robustness import (
-    ACTION_NOISE_SIGMAS,
-    MASS_SCALES,
-    OBSERVATION_NOISE_SIGMAS,
-    PAPER_GRIDS,
-    evaluate_robustness,
-    normalized_curves,
-    performance_kept,
-    read_results,
-    resolve_perturbations,
-)
+from terl_wrappers.analysis.robustness import evaluate_robustness
+from terl_wrappers.analysis.robustness_aggregation import normalized_curves, performance_kept
+from terl_wrappers.analysis.robustness_store import read_results
 from terl_wrappers.analysis.runs import RunInfo, find_runs
 from terl_wrappers.analysis.smoothness import (
     measure_smoothness,

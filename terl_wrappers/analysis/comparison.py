@@ -32,16 +32,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from terl_wrappers.analysis.compression import CompressionResult
-from terl_wrappers.analysis.perturbations import PERTURBATIONS
-from terl_wrappers.analysis.robustness import (
-    BASELINE,
-    BASELINE_LEVEL,
-    PAPER_GRIDS,
-    EpisodeResult,
-    block_of,
-    evaluated_blocks,
-    run_means,
-)
+from terl_wrappers.analysis.perturbations import PAPER_GRIDS, PERTURBATIONS
+from terl_wrappers.analysis.robustness_aggregation import block_of, evaluated_blocks, run_means
+from terl_wrappers.analysis.robustness_store import BASELINE, BASELINE_LEVEL, EpisodeResult
 from terl_wrappers.analysis.runs import task_label
 from terl_wrappers.analysis.stats import CONFIDENCE, difference_ci, mean_ci
 

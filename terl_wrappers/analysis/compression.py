@@ -24,7 +24,6 @@ or from a fresh rollout of its ``model.pt`` (``rollout_episodes``; the paper use
 from __future__ import annotations
 
 import bz2
-import csv
 import io
 import os
 import zlib
@@ -43,11 +42,14 @@ from terl_wrappers.analysis.runs import (
     RunInfo,
     find_runs,
     read_trajectories,
+    run_cells,
+    run_fields,
+    skipping_bad_runs,
     torch_threads,
 )
 from terl_wrappers.analysis.stats import CONFIDENCE, average_ci, mean_ci
 from terl_wrappers.envs import make_env
-from terl_wrappers.io import atomic_write_text
+from terl_wrappers.io import read_csv_rows, write_csv_rows
 from terl_wrappers.rl.common import Policy, evaluate, load_policy
 from terl_wrappers.spaces import ActionNormalizer
 
@@ -167,12 +169,8 @@ class CompressionResult:
     decimals: int
 
     def to_row(self) -> list[str]:
-        seed = "" if self.seed is None else str(self.seed)
         return [
-            self.run,
-            self.task,
-            self.method,
-            seed,
+            *run_cells(self),
             str(self.episode),
             str(self.length),
             str(self.raw_bytes),
@@ -184,10 +182,7 @@ class CompressionResult:
     @classmethod
     def from_row(cls, row: dict[str, str]) -> CompressionResult:
         return cls(
-            run=row["run"],
-            task=row["task"],
-            method=row["method"],
-            seed=int(row["seed"]) if row["seed"] else None,
+            **run_fields(row),
             episode=int(row["episode"]),
             length=int(row["length"]),
             raw_bytes=int(row["raw_bytes"]),
@@ -253,19 +248,18 @@ def measure_compressibility(
     if rollout_episodes is not None and rollout_episodes < 1:
         raise ValueError(f"rollout_episodes must be positive, got {rollout_episodes}")
     found = find_runs(runs, needs=TRAJECTORIES_FILE if rollout_episodes is None else POLICY_FILE)
+
+    def load(run: RunInfo) -> Any:
+        if rollout_episodes is None:
+            return read_trajectories(run.trajectories_path)
+        return load_policy(run.policy_path)
+
     rows: list[CompressionResult] = []
-    for run in found:
-        try:
-            if rollout_episodes is None:
-                states, actions, lengths = read_trajectories(run.trajectories_path)
-            else:
-                policy, meta = load_policy(run.policy_path)
-        except Exception as err:  # whatever is wrong with the file, the run cannot be done
-            if on_bad_run is None:
-                raise
-            on_bad_run(run, err)
-            continue
-        if rollout_episodes is not None:
+    for run, loaded in skipping_bad_runs(found, load, on_bad_run):
+        if rollout_episodes is None:
+            states, actions, lengths = loaded
+        else:
+            policy, meta = loaded
             states, actions, lengths = _rollout(
                 policy, meta, rollout_episodes, seed, max_episode_steps
             )
@@ -285,11 +279,7 @@ def measure_compressibility(
                     decimals=decimals,
                 )
             )
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(COLUMNS)
-    writer.writerows(r.to_row() for r in rows)
-    return atomic_write_text(output, buffer.getvalue())
+    return write_csv_rows(output, COLUMNS, (r.to_row() for r in rows))
 
 
 def read_compression(path: str | os.PathLike[str]) -> list[CompressionResult]:
@@ -299,17 +289,8 @@ def read_compression(path: str | os.PathLike[str]) -> list[CompressionResult]:
         FileNotFoundError: If the file does not exist.
         ValueError: If its header is not :data:`COLUMNS`.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"compression results not found: {path} is not a file")
-    with path.open(newline="") as f:
-        reader = csv.DictReader(f)
-        if tuple(reader.fieldnames or ()) != COLUMNS:
-            raise ValueError(
-                f"{path} is not a compression CSV: its columns are {reader.fieldnames}, "
-                f"expected {list(COLUMNS)}"
-            )
-        return [CompressionResult.from_row(row) for row in reader]
+    rows = read_csv_rows(path, COLUMNS, "compression", written_by="terl compress")
+    return [CompressionResult.from_row(row) for row in rows]
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,7 @@ Example:
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -445,3 +445,43 @@ def check_grid(grid: Mapping[str, Iterable[float]]) -> dict[str, tuple[float, ..
             raise ValueError(f"perturbation {name!r} has no levels")
         checked[name] = values
     return checked
+
+
+def resolve_perturbations(
+    perturbations: Mapping[str, Sequence[float]] | Sequence[str] | None,
+    grid: str = "paper",
+) -> dict[str, tuple[float, ...]]:
+    """Perturbation name -> levels: ``None`` for the grid, names for their levels in the grid.
+
+    Args:
+        perturbations: ``None``: every perturbation of ``grid``; names (``["mass", "push"]``):
+            those, at their levels in ``grid``; ``{name: levels}``: those levels (``grid`` is
+            not used).
+        grid: ``"paper"`` (the paper's three perturbations and levels) or ``"stress"`` (easy,
+            medium and hard levels of every perturbation), see :data:`GRIDS`.
+
+    Example:
+        >>> resolve_perturbations(["delay"], grid="stress")
+        {'delay': (1.0, 2.0, 3.0)}
+
+    Raises:
+        ValueError: For an unknown name or grid, a name the grid has no levels for, an empty
+            grid, or a level out of the perturbation's range (mass scale finite and > 0, sigma
+            finite and >= 0, probability in [0, 1], delay a whole number >= 0, ...).
+    """
+    levels = grid_levels(grid)
+    if perturbations is None:
+        return levels
+    if isinstance(perturbations, str):
+        perturbations = [perturbations]
+    if not isinstance(perturbations, Mapping):
+        for name in perturbations:
+            perturbation(name)  # unknown names first: their message lists the known ones
+            if name not in levels:
+                raise ValueError(
+                    f"perturbation {name!r} has no levels in the {grid} grid: give its levels "
+                    f"({{{name!r}: [...]}}, terl evaluate --levels {name}=...), or choose "
+                    f"another grid ({', '.join(g for g in GRIDS if name in GRIDS[g])})"
+                )
+        perturbations = {name: levels[name] for name in perturbations}
+    return check_grid(perturbations)

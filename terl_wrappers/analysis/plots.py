@@ -22,7 +22,8 @@ from matplotlib.ticker import FuncFormatter
 
 from terl_wrappers.analysis.compression import CompressionResult, summarize_compression
 from terl_wrappers.analysis.perturbations import PERTURBATIONS, identity_level
-from terl_wrappers.analysis.robustness import EpisodeResult, normalized_curves
+from terl_wrappers.analysis.robustness_aggregation import normalized_curves
+from terl_wrappers.analysis.robustness_store import EpisodeResult
 from terl_wrappers.analysis.runs import (
     TRAJECTORIES_FILE,
     RunInfo,
@@ -214,11 +215,11 @@ def plot_robustness(
     """The paper's aggregate robustness figure: one panel per perturbation.
 
     Each run's return is normalized by its task's best method (unperturbed), then averaged over
-    seeds and tasks (:func:`~terl_wrappers.analysis.robustness.normalized_curves`); error bars
-    are the ``confidence`` interval. The x axis is the perturbation's level; the unperturbed
-    point sits at its identity level (a scale of 1.0, else 0.0, from
-    :data:`~terl_wrappers.analysis.perturbations.PERTURBATIONS`), marked by a dotted line. Up
-    to four panels a row, in the registry's order.
+    seeds and tasks (:func:`~terl_wrappers.analysis.robustness_aggregation.normalized_curves`);
+    error bars are the ``confidence`` interval. The x axis is the perturbation's level; the
+    unperturbed point sits at its identity level (a scale of 1.0, else 0.0, from
+    :data:`~terl_wrappers.analysis.perturbations.PERTURBATIONS`), marked by a dotted line. Up to
+    four panels a row, in the registry's order.
 
     Args:
         results: Rows of a robustness CSV, or the CSV's path.
@@ -227,7 +228,7 @@ def plot_robustness(
         formats: File formats to write.
     """
     if isinstance(results, str | os.PathLike):
-        from terl_wrappers.analysis.robustness import read_results
+        from terl_wrappers.analysis.robustness_store import read_results
 
         results = read_results(results)
     curves = normalized_curves(results, confidence)

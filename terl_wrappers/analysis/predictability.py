@@ -38,6 +38,7 @@ from terl_wrappers.analysis.runs import (
     order_methods,
     order_tasks,
     read_trajectories,
+    run_fields,
     task_label,
     torch_threads,
 )
@@ -49,7 +50,7 @@ from terl_wrappers.entropy_model import (
     trajectory_log_q,
 )
 from terl_wrappers.envs import make_env
-from terl_wrappers.io import atomic_write_text, load_torch_file, unreadable
+from terl_wrappers.io import atomic_write_text, load_torch_file, read_csv_rows, unreadable
 from terl_wrappers.spaces import ActionNormalizer
 
 #: The CSV's columns, in order.
@@ -455,28 +456,16 @@ def read_predictability(path: str | os.PathLike[str]) -> list[RunBits]:
         FileNotFoundError: If the file does not exist.
         ValueError: If its header is not :data:`COLUMNS` (another CSV, e.g. a robustness one).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"predictability results not found: {path} is not a file")
-    with path.open(newline="") as f:
-        reader = csv.DictReader(f)
-        if tuple(reader.fieldnames or ()) != COLUMNS:
-            raise ValueError(
-                f"{path} is not a predictability CSV: its columns are {reader.fieldnames}, "
-                f"expected {list(COLUMNS)}; pass the CSV that terl predictability wrote"
-            )
-        return [
-            RunBits(
-                run=row["run"],
-                task=row["task"],
-                method=row["method"],
-                seed=int(row["seed"]) if row["seed"] else None,
-                own_bits=float(row["own_bits"]),
-                shared_bits=float(row["shared_bits"]),
-                steps=int(row["steps"]),
-            )
-            for row in reader
-        ]
+    rows = read_csv_rows(path, COLUMNS, "predictability", written_by="terl predictability")
+    return [
+        RunBits(
+            **run_fields(row),
+            own_bits=float(row["own_bits"]),
+            shared_bits=float(row["shared_bits"]),
+            steps=int(row["steps"]),
+        )
+        for row in rows
+    ]
 
 
 def _cell(values: Sequence[float]) -> str:

@@ -12,11 +12,11 @@ import json
 import os
 import re
 import warnings
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import gymnasium as gym
 import numpy as np
@@ -49,6 +49,8 @@ TASK_ORDER: tuple[str, ...] = (
     "humanoid-walk",
     "quadruped-walk",
 )
+
+_Loaded = TypeVar("_Loaded")
 
 _RUN_NAME = re.compile(r"^(?P<task>.+)__(?P<method>.+)__seed(?P<seed>-?\d+)$")
 
@@ -183,6 +185,22 @@ class RunInfo:
             folder=folder,
             policy=policy,
         )
+
+
+def run_cells(result: Any) -> list[str]:
+    """The first cells of a results CSV's row: the run, task, method and seed of ``result``
+    (an empty cell for an unknown seed)."""
+    return [result.run, result.task, result.method, "" if result.seed is None else str(result.seed)]
+
+
+def run_fields(row: Mapping[str, str]) -> dict[str, Any]:
+    """The run, task, method and seed of a results CSV's row, as a result's fields."""
+    return {
+        "run": row["run"],
+        "task": row["task"],
+        "method": row["method"],
+        "seed": int(row["seed"]) if row["seed"] else None,
+    }
 
 
 def _search(path: Path, pattern: str) -> tuple[bool, list[Path]]:
@@ -342,6 +360,29 @@ def check_policy_fits(
             f"uses {' and '.join(differ)}. Run it on its own task (leave out --env-id / env_id), "
             "or on a task with the same observation and action sizes"
         )
+
+
+def skipping_bad_runs(
+    runs: Iterable[RunInfo],
+    load: Callable[[RunInfo], _Loaded],
+    on_bad_run: Callable[[RunInfo, Exception], None] | None,
+) -> Iterator[tuple[RunInfo, _Loaded]]:
+    """Each run with what ``load`` makes of it, leaving out the runs it fails on.
+
+    A run whose ``load`` raises (a corrupt, empty or foreign file, a task that cannot be made)
+    is passed to ``on_bad_run`` with the error and left out, so that the other runs go on;
+    without ``on_bad_run`` the error is raised. What the caller does with a loaded run is not
+    guarded: its errors are raised.
+    """
+    for run in runs:
+        try:
+            loaded = load(run)
+        except Exception as err:  # whatever is wrong with the run, it cannot be done
+            if on_bad_run is None:
+                raise
+            on_bad_run(run, err)
+            continue
+        yield run, loaded
 
 
 @contextmanager

@@ -34,7 +34,6 @@ Example:
 
 from __future__ import annotations
 
-import csv
 import math
 import os
 from collections import defaultdict
@@ -46,6 +45,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from terl_wrappers.analysis.compression import COMPRESSORS, PAPER_DECIMALS, npy_bytes
+from terl_wrappers.analysis.runs import run_cells, run_fields
 
 if TYPE_CHECKING:
     from terl_wrappers.analysis.runs import RunInfo
@@ -226,17 +226,13 @@ class SmoothnessResult:
     values: dict[str, float]
 
     def to_row(self) -> list[str]:
-        head = [self.run, self.task, self.method, "" if self.seed is None else str(self.seed)]
-        head += [str(self.episode), str(self.length), repr(self.dt)]
+        head = [*run_cells(self), str(self.episode), str(self.length), repr(self.dt)]
         return head + [repr(float(self.values[name])) for name in METRICS]
 
     @classmethod
     def from_row(cls, row: dict[str, str]) -> SmoothnessResult:
         return cls(
-            run=row["run"],
-            task=row["task"],
-            method=row["method"],
-            seed=int(row["seed"]) if row["seed"] else None,
+            **run_fields(row),
             episode=int(row["episode"]),
             length=int(row["length"]),
             dt=float(row["dt"]),
@@ -246,10 +242,9 @@ class SmoothnessResult:
 
 def write_smoothness(results: Iterable[SmoothnessResult], path: str | os.PathLike[str]) -> Path:
     """Write the rows to a CSV (atomically) and return its path."""
-    from terl_wrappers.io import atomic_write_text
+    from terl_wrappers.io import write_csv_rows
 
-    lines = [",".join(COLUMNS)] + [",".join(r.to_row()) for r in results]
-    return atomic_write_text(Path(path), "\n".join(lines) + "\n")
+    return write_csv_rows(path, COLUMNS, (r.to_row() for r in results))
 
 
 def read_smoothness(path: str | os.PathLike[str]) -> list[SmoothnessResult]:
@@ -259,17 +254,10 @@ def read_smoothness(path: str | os.PathLike[str]) -> list[SmoothnessResult]:
         FileNotFoundError: If there is no such file.
         ValueError: If it is not a smoothness CSV (its columns differ).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"smoothness results not found: {path} is not a file")
-    with path.open(newline="") as f:
-        reader = csv.DictReader(f)
-        if tuple(reader.fieldnames or ()) != COLUMNS:
-            raise ValueError(
-                f"{path} is not a smoothness CSV (terl smoothness): its columns are "
-                f"{', '.join(reader.fieldnames or ())}"
-            )
-        return [SmoothnessResult.from_row(row) for row in reader]
+    from terl_wrappers.io import read_csv_rows
+
+    rows = read_csv_rows(path, COLUMNS, "smoothness", written_by="terl smoothness")
+    return [SmoothnessResult.from_row(row) for row in rows]
 
 
 def episode_results(
@@ -332,35 +320,38 @@ def measure_smoothness(
     Raises:
         FileNotFoundError: If a path holds no run with ``eval_trajectories.npz``.
     """
-    from terl_wrappers.analysis.runs import TRAJECTORIES_FILE, find_runs, read_trajectories
+    from terl_wrappers.analysis.runs import (
+        TRAJECTORIES_FILE,
+        find_runs,
+        read_trajectories,
+        skipping_bad_runs,
+    )
     from terl_wrappers.envs import make_env
     from terl_wrappers.spaces import ActionNormalizer
 
     timesteps: dict[str, tuple[float, ActionNormalizer]] = {}
-    rows: list[SmoothnessResult] = []
-    for run in find_runs(runs, needs=TRAJECTORIES_FILE):
-        try:
-            _, actions, lengths = read_trajectories(run.trajectories_path)
-            if not run.env_id:
-                raise ValueError(f"{run.folder}: the run's task is unknown (no env_id)")
-            if run.env_id not in timesteps:
-                env = make_env(run.env_id, record_statistics=False)
-                normalizer = ActionNormalizer(env.action_space)
-                env.close()
-                timesteps[run.env_id] = (control_timestep(run.env_id), normalizer)
-            dt, normalizer = timesteps[run.env_id]
-            lengths = np.asarray(lengths, dtype=np.int64).reshape(-1)
-            if lengths.sum() != len(actions):
-                raise ValueError(f"episode lengths sum to {lengths.sum()}, not {len(actions)}")
-            normalized = normalizer.batch(actions).astype(np.float64)
-            episodes = np.split(normalized, np.cumsum(lengths)[:-1])
-            found = episode_results(run.run, run.task, run.method, run.seed, episodes, dt, decimals)
-        except Exception as err:  # whatever is wrong with the run, it cannot be measured
-            if on_bad_run is None:
-                raise
-            on_bad_run(run, err)
-            continue
-        rows += found
+
+    def measure(run: RunInfo) -> list[SmoothnessResult]:
+        _, actions, lengths = read_trajectories(run.trajectories_path)
+        if not run.env_id:
+            raise ValueError(f"{run.folder}: the run's task is unknown (no env_id)")
+        if run.env_id not in timesteps:
+            env = make_env(run.env_id, record_statistics=False)
+            normalizer = ActionNormalizer(env.action_space)
+            env.close()
+            timesteps[run.env_id] = (control_timestep(run.env_id), normalizer)
+        dt, normalizer = timesteps[run.env_id]
+        lengths = np.asarray(lengths, dtype=np.int64).reshape(-1)
+        if lengths.sum() != len(actions):
+            raise ValueError(f"episode lengths sum to {lengths.sum()}, not {len(actions)}")
+        normalized = normalizer.batch(actions).astype(np.float64)
+        episodes = np.split(normalized, np.cumsum(lengths)[:-1])
+        return episode_results(run.run, run.task, run.method, run.seed, episodes, dt, decimals)
+
+    found = find_runs(runs, needs=TRAJECTORIES_FILE)
+    rows = [
+        row for _, measured in skipping_bad_runs(found, measure, on_bad_run) for row in measured
+    ]
     return write_smoothness(rows, output)
 
 

@@ -5,8 +5,8 @@
   task in bold. The score of a run is its final evaluation return (``summary.json``'s
   ``eval_return_mean``), or its mean unperturbed return in a robustness CSV.
 * Performance kept: ``100 * perturbed / unperturbed`` mean return per method and level, averaged
-  over tasks (:func:`~terl_wrappers.analysis.robustness.performance_kept`); the best method of
-  each level in bold.
+  over tasks (:func:`~terl_wrappers.analysis.robustness_aggregation.performance_kept`); the best
+  method of each level in bold.
 * Compressibility: normalized compressed size per task and on average (lower is better, so the
   smallest is bold).
 * Smoothness: each measure of :mod:`~terl_wrappers.analysis.smoothness` per task and method, mean
@@ -32,14 +32,12 @@ from terl_wrappers.analysis.compression import (
     summarize_compression,
 )
 from terl_wrappers.analysis.perturbations import PERTURBATIONS
-from terl_wrappers.analysis.robustness import (
-    BASELINE,
-    EpisodeResult,
+from terl_wrappers.analysis.robustness_aggregation import (
     performance_kept,
     perturbations_of,
-    read_results,
     run_means,
 )
+from terl_wrappers.analysis.robustness_store import BASELINE, EpisodeResult, read_results
 from terl_wrappers.analysis.runs import (
     SUMMARY_FILE,
     find_runs,
