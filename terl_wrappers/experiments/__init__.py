@@ -1,7 +1,11 @@
 """Experiment sweeps: a grid of training runs on a local pool or a Ray cluster, and its report.
 
-* :mod:`~terl_wrappers.experiments.spec`: the sweep file (TOML): methods x tasks x seeds, the
-  scripts' flags, per-task overrides, resources, evaluation grids;
+* :mod:`~terl_wrappers.experiments.sweep_file`: the sweep file (TOML): methods x tasks x seeds,
+  the scripts' flags, per-task overrides, resources, evaluation grids, each value checked;
+* :mod:`~terl_wrappers.experiments.spec`: the sweep it describes: its runs, their flags and
+  settings (:mod:`~terl_wrappers.experiments.flags`: a flag's name and command-line tokens);
+* :mod:`~terl_wrappers.experiments.script_flags`: each script's own parser (tyro) reads the
+  command lines of its runs before any starts;
 * :mod:`~terl_wrappers.experiments.backends`: :class:`LocalBackend` (a process pool, each run
   pinned to its cores) and :class:`RayBackend` (one Ray task per run);
 * :mod:`~terl_wrappers.experiments.runner`: :func:`run_sweep`: skip finished runs, resume
@@ -27,10 +31,9 @@ from terl_wrappers.experiments.spec import (
     EvaluationSettings,
     RunSpec,
     SweepSpec,
-    load_sweep,
-    parse_sweep,
 )
 from terl_wrappers.experiments.state import SweepError, SweepState
+from terl_wrappers.experiments.sweep_file import load_sweep, parse_sweep
 
 __all__ = [
     "CompressionSettings",

@@ -36,6 +36,7 @@ from pathlib import Path
 from terl_wrappers.analysis.runs import POLICY_FILE
 from terl_wrappers.experiments.backends import Job
 from terl_wrappers.experiments.evaluation import settings_json
+from terl_wrappers.experiments.flags import flag_tokens
 from terl_wrappers.experiments.runner import (
     SUMMARY,
     Backend,
@@ -45,7 +46,7 @@ from terl_wrappers.experiments.runner import (
     run_jobs,
     sweep_status,
 )
-from terl_wrappers.experiments.spec import RunSpec, SweepSpec, flag_tokens
+from terl_wrappers.experiments.spec import RunSpec, SweepSpec
 from terl_wrappers.experiments.state import SweepState, driver_lock, now
 from terl_wrappers.io import UnreadableFileError, atomic_write_text, load_torch_file
 
@@ -193,7 +194,7 @@ def _figures(
         plot_robustness,
         plot_smoothness,
     )
-    from terl_wrappers.analysis.robustness import BASELINE, read_results
+    from terl_wrappers.analysis.robustness_store import BASELINE, read_results
     from terl_wrappers.analysis.runs import task_label, task_name
     from terl_wrappers.analysis.video import filmstrip
 
