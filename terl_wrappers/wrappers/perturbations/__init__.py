@@ -31,6 +31,13 @@ The random wrappers draw from their own generator, seeded by ``seed`` at constru
 by ``reset(seed=...)``, so that an evaluation is reproducible and two wrappers of one stack never
 draw the same numbers. Every wrapper survives ``copy.deepcopy`` and pickling (so it can be built
 in an ``AsyncVectorEnv``'s sub-processes): a copy behaves like the original and never touches it.
+
+What the families share: the noises are Gymnasium's own kinds, :class:`ActionNoise` an
+``ActionWrapper`` (:meth:`ActionNoise.action` is the noisy action the inner env performs) and
+:class:`ObservationNoise` an ``ObservationWrapper`` (:meth:`ObservationNoise.observation`); the
+physics wrappers have one ``scale``, ``applied``, ``restore`` and ``reapply``; the faults that
+come and go (:class:`DroppedActions`, :class:`StuckActions`, :class:`DroppedObservations`) follow
+one schedule, with one ``probability``, ``steps`` and ``per_entry``.
 """
 
 from __future__ import annotations

@@ -15,13 +15,13 @@ from terl_wrappers.wrappers.perturbations._common import (
     _STUCK_ACTIONS_SALT,
     _count,
     _noise_generator,
-    _probability,
     _validate_sigma,
 )
+from terl_wrappers.wrappers.perturbations._faults import _Faults
 
 
 # ---------------------------------------------------------------------------------- action noise
-class ActionNoise(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
+class ActionNoise(gym.ActionWrapper[Any, Any, Any], gym.utils.RecordConstructorArgs):
     """Adds Gaussian noise to every action, relative to the action range, then clips to the bounds.
 
     The action sent to the inner env is ``clip(a + sigma * (high - low) / 2 * eps, low, high)``
@@ -55,7 +55,7 @@ class ActionNoise(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorAr
 
     def __init__(self, env: gym.Env[Any, Any], sigma: float, *, seed: int | None = None) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, sigma=sigma, seed=seed)
-        gym.Wrapper.__init__(self, env)
+        gym.ActionWrapper.__init__(self, env)
         self._sigma = _validate_sigma(sigma)
         space = env.action_space
         if not isinstance(space, spaces.Box):
@@ -81,15 +81,15 @@ class ActionNoise(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorAr
         """Reset the inner env; a given ``seed`` also reseeds the noise."""
         if seed is not None:
             self._rng = _noise_generator(seed, _ACTION_NOISE_SALT)
-        return self.env.reset(seed=seed, options=options)
+        return super().reset(seed=seed, options=options)
 
-    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        """Step the inner env with the noisy, clipped action."""
+    def action(self, action: Any) -> np.ndarray:
+        """The noisy, clipped action the inner env performs (draws from the wrapper's generator)."""
         clean = np.asarray(action, dtype=np.float64).reshape(self._low.shape)
         noise = self._rng.standard_normal(self._low.shape) * (self._sigma * self._half_range)
         noisy = np.clip(clean + noise, self._low, self._high)
         self.last_noise = noisy - clean
-        return self.env.step(noisy.astype(self.env.action_space.dtype))
+        return noisy.astype(self.env.action_space.dtype)
 
 
 # ------------------------------------------------------------------------- delays and faults
@@ -207,15 +207,8 @@ class ActionDelay(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorAr
         return self.env.step(performed)
 
 
-class _ActionFault(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
-    """Faults that start with a probability per step and last ``steps`` steps (RWRL's rule).
-
-    At every step one uniform number is drawn per action entry (``per_entry``) or one for the
-    whole action; where no fault goes on and it is below ``probability``, a fault starts and
-    lasts ``steps`` steps, this one included.
-    """
-
-    _SALT: int
+class _ActionFault(_Faults):
+    """Faults of the action (one leaf, the action space's Box): dropped or stuck actions."""
 
     def __init__(
         self,
@@ -229,54 +222,18 @@ class _ActionFault(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorA
         gym.utils.RecordConstructorArgs.__init__(
             self, probability=probability, steps=steps, per_entry=per_entry, seed=seed
         )
-        gym.Wrapper.__init__(self, env)
-        self._probability = _probability("probability", probability)
-        self._steps = _count("steps", steps, 1)
-        if not isinstance(per_entry, bool | np.bool_):
-            raise TypeError(f"per_entry must be a bool, got {type(per_entry).__name__}")
-        self._per_entry = bool(per_entry)
+        super().__init__(env, probability, steps=steps, per_entry=per_entry, seed=seed)
         self._space = _box_actions(env, type(self).__name__)
-        self._mask_shape = self._space.shape if self._per_entry else ()
-        self._rng = _noise_generator(seed, self._SALT)
         self._start_episode()
 
-    @property
-    def probability(self) -> float:
-        """The probability per step (and per entry with ``per_entry``) that a fault starts."""
-        return self._probability
-
-    @property
-    def steps(self) -> int:
-        """Steps a fault lasts."""
-        return self._steps
-
-    @property
-    def per_entry(self) -> bool:
-        """Whether each action entry has its own faults (else the whole action has)."""
-        return self._per_entry
-
     def _start_episode(self) -> None:
-        self._left = np.zeros(self._mask_shape, dtype=np.int64)
+        self._start_faults([self._space.shape])
         self.last_action: np.ndarray | None = None
         self.last_mask = np.zeros(self._space.shape, dtype=bool)
 
     def _faulty(self) -> np.ndarray:
         """Draws this step's fault starts; the action entries under a fault now."""
-        draws = np.asarray(self._rng.random(self._mask_shape))
-        starts = (self._left == 0) & (draws < self._probability)
-        self._left = np.where(starts, self._steps, self._left)
-        faulty = self._left > 0
-        self._left = np.where(faulty, self._left - 1, self._left)
-        return np.broadcast_to(faulty, self._space.shape).copy()
-
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[Any, dict[str, Any]]:
-        """Reset the inner env (a given ``seed`` also reseeds the faults); no fault goes on."""
-        if seed is not None:
-            self._rng = _noise_generator(seed, self._SALT)
-        self._start_episode()
-        return self.env.reset(seed=seed, options=options)
+        return self._draw_faults()[0]
 
 
 class DroppedActions(_ActionFault):

@@ -11,11 +11,10 @@ from gymnasium import spaces
 from terl_wrappers.wrappers.perturbations._common import (
     _DROPPED_OBSERVATIONS_SALT,
     _OBSERVATION_NOISE_SALT,
-    _count,
     _noise_generator,
-    _probability,
     _validate_sigma,
 )
+from terl_wrappers.wrappers.perturbations._faults import _Faults
 
 
 # ----------------------------------------------------------------------------- observation noise
@@ -30,7 +29,7 @@ def _noisy_leaves(space: spaces.Space[Any]) -> bool:
     return False
 
 
-class ObservationNoise(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
+class ObservationNoise(gym.ObservationWrapper[Any, Any, Any], gym.utils.RecordConstructorArgs):
     """Adds Gaussian noise ``N(0, sigma^2)`` to every observation (reset and step).
 
     ``sigma`` is absolute, in the observation's own units (the paper's observation-noise
@@ -62,7 +61,7 @@ class ObservationNoise(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
 
     def __init__(self, env: gym.Env[Any, Any], sigma: float, *, seed: int | None = None) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, sigma=sigma, seed=seed)
-        gym.Wrapper.__init__(self, env)
+        gym.ObservationWrapper.__init__(self, env)
         self._sigma = _validate_sigma(sigma)
         if not _noisy_leaves(env.observation_space):
             raise TypeError(
@@ -102,13 +101,7 @@ class ObservationNoise(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstruc
         """Reset the inner env (a given ``seed`` also reseeds the noise); noisy observation."""
         if seed is not None:
             self._rng = _noise_generator(seed, _OBSERVATION_NOISE_SALT)
-        obs, info = self.env.reset(seed=seed, options=options)
-        return self.observation(obs), info
-
-    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        """Step the inner env; noisy observation."""
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        return self.observation(obs), reward, terminated, truncated, info
+        return super().reset(seed=seed, options=options)
 
 
 # ------------------------------------------------------------------------ dropped observations
@@ -126,7 +119,7 @@ def _floating_boxes(space: spaces.Space[Any]) -> list[spaces.Box]:
 _FILLS = ("zero", "last")
 
 
-class DroppedObservations(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
+class DroppedObservations(_Faults):
     """Drops observation entries: each is zeroed, or held at its last value, with a probability.
 
     At every step, each entry of the observation (``per_entry``, RWRL's rule) or the whole
@@ -174,6 +167,8 @@ class DroppedObservations(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConst
         True
     """
 
+    _SALT = _DROPPED_OBSERVATIONS_SALT
+
     def __init__(
         self,
         env: gym.Env[Any, Any],
@@ -187,15 +182,10 @@ class DroppedObservations(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConst
         gym.utils.RecordConstructorArgs.__init__(
             self, probability=probability, steps=steps, fill=fill, per_entry=per_entry, seed=seed
         )
-        gym.Wrapper.__init__(self, env)
-        self._probability = _probability("probability", probability)
-        self._steps = _count("steps", steps, 1)
+        super().__init__(env, probability, steps=steps, per_entry=per_entry, seed=seed)
         if fill not in _FILLS:
             raise ValueError(f"fill must be one of {_FILLS}, got {fill!r}")
         self._fill = fill
-        if not isinstance(per_entry, bool | np.bool_):
-            raise TypeError(f"per_entry must be a bool, got {type(per_entry).__name__}")
-        self._per_entry = bool(per_entry)
         self._boxes = _floating_boxes(env.observation_space)
         if not self._boxes:
             raise TypeError(
@@ -205,49 +195,17 @@ class DroppedObservations(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConst
         self._zeros = [
             np.clip(np.zeros(box.shape), box.low, box.high).astype(box.dtype) for box in self._boxes
         ]
-        self._rng = _noise_generator(seed, _DROPPED_OBSERVATIONS_SALT)
         self._start_episode()
-
-    @property
-    def probability(self) -> float:
-        """The probability per step (and per entry with ``per_entry``) that a drop starts."""
-        return self._probability
-
-    @property
-    def steps(self) -> int:
-        """Steps a drop lasts."""
-        return self._steps
 
     @property
     def fill(self) -> str:
         """What a dropped entry shows: ``"zero"`` or ``"last"``."""
         return self._fill
 
-    @property
-    def per_entry(self) -> bool:
-        """Whether each entry is dropped on its own (else the whole observation is)."""
-        return self._per_entry
-
     def _start_episode(self) -> None:
-        shapes = [box.shape if self._per_entry else () for box in self._boxes]
-        self._left = [np.zeros(shape, dtype=np.int64) for shape in shapes]
+        self._start_faults([box.shape for box in self._boxes])
         self._last: list[np.ndarray] = []
         self.last_mask: Any = None
-
-    def _drops(self) -> list[np.ndarray]:
-        """Draws this step's drop starts; per floating leaf, the entries dropped now."""
-        if self._per_entry:
-            draws = [np.asarray(self._rng.random(box.shape)) for box in self._boxes]
-        else:  # one draw for the whole observation: every leaf's counter runs the same
-            draws = [np.asarray(self._rng.random(()))] * len(self._boxes)
-        masks = []
-        for i, box in enumerate(self._boxes):
-            starts = (self._left[i] == 0) & (draws[i] < self._probability)
-            self._left[i] = np.where(starts, self._steps, self._left[i])
-            dropped = self._left[i] > 0
-            self._left[i] = np.where(dropped, self._left[i] - 1, self._left[i])
-            masks.append(np.broadcast_to(dropped, box.shape).copy())
-        return masks
 
     def _apply(
         self, obs: Any, space: spaces.Space[Any], masks: list[np.ndarray] | None, index: list[int]
@@ -282,10 +240,7 @@ class DroppedObservations(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConst
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
         """Reset the inner env (a given ``seed`` also reseeds the drops); a clean observation."""
-        if seed is not None:
-            self._rng = _noise_generator(seed, _DROPPED_OBSERVATIONS_SALT)
-        self._start_episode()
-        obs, info = self.env.reset(seed=seed, options=options)
+        obs, info = super().reset(seed=seed, options=options)
         obs, self.last_mask = self._apply(obs, self.env.observation_space, None, [0])
         return obs, info
 
@@ -294,5 +249,5 @@ class DroppedObservations(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConst
         obs, reward, terminated, truncated, info = self.env.step(action)
         if not self._last:  # stepped before a reset: nothing to hold yet
             self._apply(obs, self.env.observation_space, None, [0])
-        obs, self.last_mask = self._apply(obs, self.env.observation_space, self._drops(), [0])
+        obs, self.last_mask = self._apply(obs, self.env.observation_space, self._draw_faults(), [0])
         return obs, reward, terminated, truncated, info

@@ -10,7 +10,7 @@ perturbs its own copy of the model in the same way and never touches the origina
 from __future__ import annotations
 
 import weakref
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -22,18 +22,22 @@ from terl_wrappers.wrappers.perturbations._common import (
     _name_ids,
     _names,
     _non_negative,
-    _Physics,
     _physics_accessor,
     _positive,
-    _real,
 )
 
 
 class _ModelPerturbation(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstructorArgs):
-    """Copying and pickling for wrappers that record a model's nominal values in a registry.
+    """What the physics wrappers share: their controls, copying and pickling.
 
-    The registry maps a model (by identity) to what it held before any wrapper changed it. A
-    copy of the wrapper has a copy of the model, unknown to the registry: the copy carries the
+    A subclass writes its change into the model in :meth:`_write` (the model's nominal values
+    times the factors of the applied wrappers of its kind in the stack, :meth:`_applied_stack`);
+    the base writes it again after every reset and undoes it in :meth:`restore` (and
+    :meth:`close`).
+
+    Copying and pickling: each kind of wrapper records a model's nominal values in a registry,
+    which maps a model (by identity) to what it held before any wrapper changed it. A copy of
+    the wrapper has a copy of the model, unknown to the registry: the copy carries the
     original's record along (one record for a whole stack, through the copy's memo), registers
     it for its own model, and writes its perturbation again (a copied env rebuilt from its
     constructor arguments, as Gymnasium's MuJoCo envs and ``terl/H1Walk-v0`` are, starts from
@@ -42,8 +46,20 @@ class _ModelPerturbation(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstr
     """
 
     _REGISTRY: ClassVar[weakref.WeakKeyDictionary[mujoco.MjModel, Any]]
-    _physics: _Physics
-    _applied: bool
+
+    def __init__(
+        self, env: gym.Env[Any, Any], scale: float, *, zero_allowed: bool = False, **recorded: Any
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, scale=scale, **recorded)
+        gym.Wrapper.__init__(self, env)
+        self._physics = _physics_accessor(env, type(self).__name__)
+        self._scale = (_non_negative if zero_allowed else _positive)("scale", scale)
+        self._applied = True
+
+    @property
+    def scale(self) -> float:
+        """The factor this wrapper multiplies its values by."""
+        return self._scale
 
     def _write(self) -> None:
         raise NotImplementedError
@@ -63,6 +79,49 @@ class _ModelPerturbation(gym.Wrapper[Any, Any, Any, Any], gym.utils.RecordConstr
             self._REGISTRY[model] = record
         if self._applied:
             self._write()
+
+    def _applied_stack(self, kind: type[_ModelPerturbation]) -> Iterator[Any]:
+        """This wrapper and those it wraps that are of ``kind`` and applied, outermost first."""
+        env: gym.Env[Any, Any] = self
+        while isinstance(env, gym.Wrapper):
+            if isinstance(env, kind) and env._applied:
+                yield env
+            env = env.env
+
+    @property
+    def applied(self) -> bool:
+        """Whether this wrapper's change is in force (False after :meth:`restore`)."""
+        return self._applied
+
+    def restore(self) -> None:
+        """Undo this wrapper's change (the wrappers it wraps keep theirs), exactly.
+
+        Idempotent. After it, the wrapper no longer re-applies its change on reset;
+        :meth:`reapply` applies it again.
+        """
+        if self._applied:
+            self._applied = False
+            self._write()
+
+    def reapply(self) -> None:
+        """Apply the change again after :meth:`restore` (no-op while it is applied)."""
+        if not self._applied:
+            self._applied = True
+            self._write()
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        """Reset the inner env, then make sure its (possibly rebuilt) model is changed."""
+        obs, info = self.env.reset(seed=seed, options=options)
+        if self._applied:
+            self._write()
+        return obs, info
+
+    def close(self) -> None:
+        """Restore the model's values, then close the inner env."""
+        self.restore()
+        super().close()
 
 
 # ------------------------------------------------------------------------------------ mass scale
@@ -246,27 +305,15 @@ class MassScale(_ModelPerturbation):
     def __init__(
         self, env: gym.Env[Any, Any], scale: float, *, bodies: Sequence[str] | None = None
     ) -> None:
-        gym.utils.RecordConstructorArgs.__init__(
-            self, scale=scale, bodies=None if bodies is None else tuple(bodies)
-        )
-        gym.Wrapper.__init__(self, env)
-        self._scale = _real("scale", scale)
-        if self._scale <= 0:
-            raise ValueError(f"scale must be > 0, got {self._scale}")
         if isinstance(bodies, str):
             raise TypeError("bodies must be a sequence of body names, not a string")
-        self._body_names = None if bodies is None else tuple(bodies)
-        self._physics = _physics_accessor(env)
+        names = None if bodies is None else tuple(bodies)
+        super().__init__(env, scale, bodies=names)
+        self._body_names = names
         self._select_bodies(self._physics()[0])  # unknown names fail here, not at a reset
-        self._applied = True
         self._write()
 
     # ----------------------------------------------------------------------------- properties
-    @property
-    def scale(self) -> float:
-        """The mass factor."""
-        return self._scale
-
     @property
     def scaled_bodies(self) -> tuple[str, ...]:
         """Names of the bodies whose mass and inertia are scaled."""
@@ -278,11 +325,6 @@ class MassScale(_ModelPerturbation):
         """A copy of the model's ``body_mass`` before any scaling (every body, world included)."""
         model, _ = self._physics()
         return np.array(_unscaled(model).original(model, "body_mass"), copy=True)
-
-    @property
-    def applied(self) -> bool:
-        """Whether this wrapper's scale is in force (False after :meth:`restore`)."""
-        return self._applied
 
     # ------------------------------------------------------------------------------- scaling
     def _select_bodies(self, model: mujoco.MjModel) -> np.ndarray:
@@ -304,11 +346,8 @@ class MassScale(_ModelPerturbation):
     def _factors(self, model: mujoco.MjModel) -> np.ndarray:
         """Per body, the product of the scales of this wrapper and of the applied ones it wraps."""
         factors = np.ones(model.nbody)
-        env: gym.Env[Any, Any] = self
-        while isinstance(env, gym.Wrapper):
-            if isinstance(env, MassScale) and env._applied:
-                factors[env._select_bodies(model)] *= env._scale
-            env = env.env
+        for wrapper in self._applied_stack(MassScale):
+            factors[wrapper._select_bodies(model)] *= wrapper._scale
         return factors
 
     def _write(self) -> None:
@@ -322,37 +361,6 @@ class MassScale(_ModelPerturbation):
             np.array_equal(model.body_mass, mass) and np.array_equal(model.body_inertia, inertia)
         ):
             _write_masses(model, data, factors)
-
-    def restore(self) -> None:
-        """Undo this wrapper's scaling (the wrappers it wraps keep theirs), exactly.
-
-        Idempotent. After it, the wrapper no longer re-applies the scale on reset; :meth:`reapply`
-        scales the model again.
-        """
-        if self._applied:
-            self._applied = False
-            self._write()
-
-    def reapply(self) -> None:
-        """Scale the model again after :meth:`restore` (no-op while the scale is applied)."""
-        if not self._applied:
-            self._applied = True
-            self._write()
-
-    # ---------------------------------------------------------------------------- gym methods
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[Any, dict[str, Any]]:
-        """Reset the inner env, then make sure its (possibly rebuilt) model is scaled."""
-        obs, info = self.env.reset(seed=seed, options=options)
-        if self._applied:
-            self._write()
-        return obs, info
-
-    def close(self) -> None:
-        """Restore the model, then close the inner env."""
-        self.restore()
-        super().close()
 
 
 # ------------------------------------------------------------------------ scaled model fields
@@ -408,23 +416,14 @@ class _FieldScale(_ModelPerturbation):
     _REGISTRY: ClassVar[weakref.WeakKeyDictionary[mujoco.MjModel, Any]] = _NOMINAL
     _FIELDS: ClassVar[tuple[str, ...]]
 
-    def __init__(self, env: gym.Env[Any, Any], **kwargs: Any) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, **kwargs)
-        gym.Wrapper.__init__(self, env)
-        self._physics = _physics_accessor(env, type(self).__name__)
-        self._applied = True
-
     def _multiply(self, model: mujoco.MjModel, factors: dict[str, np.ndarray]) -> None:
         raise NotImplementedError
 
     def _factors(self, model: mujoco.MjModel) -> dict[str, np.ndarray]:
         """Per field, the product of the factors of this wrapper and the applied ones it wraps."""
         factors = {name: np.ones(np.shape(_model_field(model, name))) for name in self._FIELDS}
-        env: gym.Env[Any, Any] = self
-        while isinstance(env, gym.Wrapper):
-            if isinstance(env, type(self)) and env._applied:
-                env._multiply(model, factors)
-            env = env.env
+        for wrapper in self._applied_stack(type(self)):
+            wrapper._multiply(model, factors)
         return factors
 
     def _nominal(self, name: str) -> np.ndarray:
@@ -446,41 +445,6 @@ class _FieldScale(_ModelPerturbation):
             record.written = np.array(current, copy=True)
         if changed:
             mujoco.mj_forward(model, data)  # derived quantities of the current state
-
-    @property
-    def applied(self) -> bool:
-        """Whether this wrapper's factor is in force (False after :meth:`restore`)."""
-        return self._applied
-
-    def restore(self) -> None:
-        """Undo this wrapper's factor (the wrappers it wraps keep theirs), exactly.
-
-        Idempotent. After it, the wrapper no longer re-applies its factor on reset; :meth:`reapply`
-        applies it again.
-        """
-        if self._applied:
-            self._applied = False
-            self._write()
-
-    def reapply(self) -> None:
-        """Apply the factor again after :meth:`restore` (no-op while it is applied)."""
-        if not self._applied:
-            self._applied = True
-            self._write()
-
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[Any, dict[str, Any]]:
-        """Reset the inner env, then make sure its (possibly rebuilt) model is scaled."""
-        obs, info = self.env.reset(seed=seed, options=options)
-        if self._applied:
-            self._write()
-        return obs, info
-
-    def close(self) -> None:
-        """Restore the model's nominal values, then close the inner env."""
-        self.restore()
-        super().close()
 
 
 class FrictionScale(_FieldScale):
@@ -535,16 +499,10 @@ class FrictionScale(_FieldScale):
         self, env: gym.Env[Any, Any], scale: float, *, geoms: Sequence[str] | None = None
     ) -> None:
         names = _names("geoms", geoms)
-        super().__init__(env, scale=scale, geoms=names)
-        self._scale = _positive("scale", scale)
+        super().__init__(env, scale, geoms=names)
         self._geom_names = names
         self._select(self._physics()[0])  # unknown names fail here, not at a reset
         self._write()
-
-    @property
-    def scale(self) -> float:
-        """The friction factor."""
-        return self._scale
 
     @property
     def scaled_geoms(self) -> tuple[str, ...]:
@@ -637,16 +595,10 @@ class ActuatorStrength(_FieldScale):
         self, env: gym.Env[Any, Any], scale: float, *, actuators: Sequence[str] | None = None
     ) -> None:
         names = _names("actuators", actuators)
-        super().__init__(env, scale=scale, actuators=names)
-        self._scale = _positive("scale", scale)
+        super().__init__(env, scale, actuators=names)
         self._actuator_names = names
         self._select(self._physics()[0])  # unknown names and muscles fail here
         self._write()
-
-    @property
-    def scale(self) -> float:
-        """The force factor."""
-        return self._scale
 
     @property
     def scaled_actuators(self) -> tuple[str, ...]:
@@ -719,14 +671,8 @@ class GravityScale(_FieldScale):
     _FIELDS: ClassVar[tuple[str, ...]] = ("opt.gravity",)
 
     def __init__(self, env: gym.Env[Any, Any], scale: float) -> None:
-        super().__init__(env, scale=scale)
-        self._scale = _non_negative("scale", scale)
+        super().__init__(env, scale, zero_allowed=True)
         self._write()
-
-    @property
-    def scale(self) -> float:
-        """The gravity factor."""
-        return self._scale
 
     @property
     def nominal_gravity(self) -> np.ndarray:
