@@ -20,50 +20,27 @@
 # Every run of the study is trained by the code of one commit, STUDY_COMMIT, unless COMMIT says
 # otherwise: runs trained by other code would not compare.
 set -euo pipefail
-# The script is functions, then one line that runs main: bash has read the whole file before it
-# runs anything, so editing the file while a study runs (hours) cannot change what it does next.
+# The script is functions (its own and studies/archive_lib.sh's), then one line that runs main:
+# bash has read them all before it runs anything, so editing the files while a study runs (hours)
+# cannot change what it does next.
 STUDY_COMMIT=fa177b5
 repo=$(git -C "$(dirname "$0")" rev-parse --show-toplevel)
+# archive_sweep, restore_sweep, frozen_code.
+. "$repo/studies/archive_lib.sh"
 archive=${STUDY_ARCHIVE:-$repo/studies/walker/archive}
 sweeps=(walker walker-sb3)
 
 archive_finished_runs() {
-  local out=$1 sweep run name
+  local sweep
   for sweep in "${sweeps[@]}"; do
-    for run in "$out/$sweep"/runs/*/; do
-      name=$(basename "$run")
-      [ -f "$run/summary.json" ] && [ ! -f "$archive/$sweep/$name/summary.json" ] || continue
-      # Copied beside, then renamed: an interrupted copy is never taken for a finished run.
-      mkdir -p "$archive/$sweep/$name.partial" "$archive/$sweep/logs"
-      # Not the checkpoints (replay buffers; SB3's in a folder) nor SB3's own model, sac.zip:
-      # the analysis reads model.pt.
-      find "$run" -maxdepth 1 -type f ! -name checkpoint.pt ! -name .lock ! -name sac.zip \
-        -exec cp -p {} "$archive/$sweep/$name.partial/" \;
-      cp -p "$out/$sweep/logs/$name.log" "$archive/$sweep/logs/"
-      # No path of this machine goes into the repository.
-      python "$repo/studies/scrub_paths.py" --replace "$out=OUT" --replace "$repo=REPO" \
-        --replace "$HOME=~" "$archive/$sweep/$name.partial"/* "$archive/$sweep/logs/$name.log"
-      rm -rf "${archive:?}/$sweep/$name"
-      mv "$archive/$sweep/$name.partial" "$archive/$sweep/$name"
-      echo "archived $sweep/$name ($(du -sh "$archive/$sweep/$name" | cut -f1))"
-    done
+    archive_sweep "$1" "$sweep" "$archive/$sweep" "" "$sweep/"
   done
 }
 
 restore_archived_runs() {
-  local out=$1 sweep run name target
+  local sweep
   for sweep in "${sweeps[@]}"; do
-    for run in "$archive/$sweep"/*/; do
-      name=$(basename "$run")
-      [ -d "$run" ] && [ "$name" != logs ] && [[ "$name" != *.partial ]] || continue
-      target="$out/$sweep/runs/$name"
-      [ -f "$target/summary.json" ] && continue
-      rm -rf "$target"
-      mkdir -p "$target" "$out/$sweep/logs"
-      cp -pR "$run". "$target/"
-      [ -f "$out/$sweep/logs/$name.log" ] || cp -p "$archive/$sweep/logs/$name.log" "$out/$sweep/logs/"
-      echo "restored $sweep/$name from the archive"
-    done
+    restore_sweep "$archive/$sweep" "$1" "$sweep" " from the archive"
   done
 }
 
@@ -73,15 +50,9 @@ claims() {
 }
 
 train_and_report() {
-  local out=$1 commit=$2 sha code walker_report
+  local out=$1 commit=$2 code walker_report
   restore_archived_runs "$out"
-  sha=$(git -C "$repo" rev-parse --short "$commit")
-  code="$out/code-$sha"
-  if [ ! -d "$code" ]; then
-    mkdir -p "$code.partial"
-    git -C "$repo" archive "$sha" | tar -x -C "$code.partial"
-    mv "$code.partial" "$code"
-  fi
+  code=$(frozen_code "$out" "$commit")
   cd "$code"
   export PYTHONPATH="$code" MUJOCO_GL="${MUJOCO_GL:-egl}"
   terl() { nice -n 19 python -c "from terl_wrappers.cli import main; raise SystemExit(main())" "$@"; }

@@ -22,63 +22,29 @@
 # machine's folders written as OUT, REPO, ~. CONFIRM_ARCHIVE, CONFIRM_SB3_ARCHIVE and
 # FIRST_STUDY_ARCHIVE name other archive folders (the tests use them).
 set -euo pipefail
-# Functions, then one line that runs main: bash reads the whole file before it runs anything, so
-# editing it while a study trains (hours) cannot change what the running study does next.
+# Functions (its own and studies/archive_lib.sh's), then one line that runs main: bash has read
+# them all before it runs anything, so editing the files while a study trains (hours) cannot
+# change what the running study does next.
 STUDY_COMMIT=fa177b5
 # The wrapper arm (SB3) is trained by the commit whose examples/sb3_study.py keeps the wrapper's
 # final model (terl_model.pt); sweeps/study_walker_confirm_sb3.toml says why.
 SB3_COMMIT=847b821
 repo=$(git -C "$(dirname "$0")" rev-parse --show-toplevel)
+# archive_sweep, restore_run, restore_sweep, frozen_code.
+. "$repo/studies/archive_lib.sh"
 archive=${CONFIRM_ARCHIVE:-$repo/studies/walker_confirm/archive}
 sb3_archive=${CONFIRM_SB3_ARCHIVE:-$repo/studies/walker_confirm/archive_sb3}
 first_archive=${FIRST_STUDY_ARCHIVE:-$repo/studies/walker/archive/walker}
 arms=(sac sac_terl sac_terl_alpha0)
 first_seeds=(1 2 3)
 
-# archive_sweep OUT SWEEP ARCHIVE [SKIP]: copy SWEEP's finished runs that neither ARCHIVE nor
-# SKIP holds into ARCHIVE (not the checkpoints, nor SB3's own sac.zip: the analysis reads
-# model.pt), with their training logs, this machine's folders scrubbed.
-archive_sweep() {
-  local out=$1 sweep=$2 into=$3 skip=${4:-/nonexistent} run name
-  for run in "$out/$sweep/runs"/*/; do
-    [ -d "$run" ] || continue
-    name=$(basename "$run")
-    [ -f "$run/summary.json" ] || continue
-    [ -f "$into/$name/summary.json" ] || [ -f "$skip/$name/summary.json" ] && continue
-    # Copied beside, then renamed: an interrupted copy is never taken for a finished run.
-    mkdir -p "$into/$name.partial" "$into/logs"
-    find "$run" -maxdepth 1 -type f ! -name checkpoint.pt ! -name .lock ! -name sac.zip \
-      -exec cp -p {} "$into/$name.partial/" \;
-    cp -p "$out/$sweep/logs/$name.log" "$into/logs/"
-    # No path of this machine goes into the repository.
-    python "$repo/studies/scrub_paths.py" --replace "$out=OUT" --replace "$repo=REPO" \
-      --replace "$HOME=~" "$into/$name.partial"/* "$into/logs/$name.log"
-    rm -rf "${into:?}/$name"
-    mv "$into/$name.partial" "$into/$name"
-    echo "archived $name ($(du -sh "$into/$name" | cut -f1))"
-  done
-}
-
 archive_finished_runs() {
   archive_sweep "$1" walker-confirm "$archive" "$first_archive"
   archive_sweep "$1" walker-confirm-sb3 "$sb3_archive"
 }
 
-# restore_run RUN LOGS OUT SWEEP: copy an archived run into OUT/SWEEP unless it is there.
-restore_run() {
-  local from=$1 logs=$2 out=$3 sweep=$4 name target
-  name=$(basename "$from")
-  target="$out/$sweep/runs/$name"
-  [ -f "$from/summary.json" ] && [ ! -f "$target/summary.json" ] || return 0
-  rm -rf "$target"
-  mkdir -p "$target" "$out/$sweep/logs"
-  cp -pR "$from/." "$target/"
-  [ -f "$out/$sweep/logs/$name.log" ] || cp -p "$logs/$name.log" "$out/$sweep/logs/"
-  echo "restored $sweep/$name"
-}
-
 restore_archived_runs() {
-  local out=$1 arm seed run
+  local out=$1 arm seed
   # The first study's seeds 1-3 of the three arms, then this study's own archives.
   for arm in "${arms[@]}"; do
     for seed in "${first_seeds[@]}"; do
@@ -86,27 +52,8 @@ restore_archived_runs() {
         walker-confirm
     done
   done
-  for run in "$archive"/*/ "$sb3_archive"/*/; do
-    [ -d "$run" ] && [ "$(basename "$run")" != logs ] && [[ "$run" != *.partial/ ]] || continue
-    if [[ "$run" == "$sb3_archive"/* ]]; then
-      restore_run "${run%/}" "$sb3_archive/logs" "$out" walker-confirm-sb3
-    else
-      restore_run "${run%/}" "$archive/logs" "$out" walker-confirm
-    fi
-  done
-}
-
-# frozen_code OUT COMMIT: a git archive of COMMIT in OUT (made once), printed.
-frozen_code() {
-  local sha code
-  sha=$(git -C "$repo" rev-parse --short "$2")
-  code="$1/code-$sha"
-  if [ ! -d "$code" ]; then
-    mkdir -p "$code.partial"
-    git -C "$repo" archive "$sha" | tar -x -C "$code.partial"
-    mv "$code.partial" "$code"
-  fi
-  echo "$code"
+  restore_sweep "$archive" "$out" walker-confirm
+  restore_sweep "$sb3_archive" "$out" walker-confirm-sb3
 }
 
 # sweep_with OUT COMMIT SWEEP_FILE SWEEP SCRIPTS: train a sweep with COMMIT's code. The sweep
