@@ -70,8 +70,10 @@ plugins:
             merge_init_into_class: true
             members_order: source
             filters: ["!^_"]
-            # The vector wrappers' shared controls live in one mixin (SharedModelControls).
-            inherited_members: [alpha, model, frozen, freeze, unfreeze, relabel_bonus, save, load]
+            # The vector wrappers' shared controls live in one mixin (SharedModelControls); the
+            # physics and fault perturbations' in their private bases.
+            inherited_members: [alpha, model, frozen, freeze, unfreeze, relabel_bonus, save, load,
+              scale, applied, restore, reapply, reset, close, probability, steps, per_entry]
             show_submodules: false
             heading_level: 2
 
