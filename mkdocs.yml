@@ -70,8 +70,9 @@ plugins:
             merge_init_into_class: true
             members_order: source
             filters: ["!^_"]
-            # The vector wrappers' shared controls live in one mixin (SharedModelControls).
-            inherited_members: [alpha, model, frozen, freeze, unfreeze, relabel_bonus, save, load]
+            # The TERL wrappers' shared controls live in one mixin (scoring.ScorerControls).
+            inherited_members:
+              [alpha, target_bits, model, frozen, freeze, unfreeze, relabel_bonus, save, load]
             show_submodules: false
             heading_level: 2
 

@@ -27,9 +27,7 @@ from typing import Any
 
 import numpy as np
 
-#: The ``info`` key of a finished episode's entry (the wrappers' ``INFO_EPISODE``).
-EPISODE_KEY = "terl_episode"
-_FIELDS = ("raw_return", "shaped_return", "bits_per_step", "length")
+from terl_wrappers.scoring import EpisodeKey, InfoKey
 
 
 @dataclass(frozen=True)
@@ -51,20 +49,32 @@ class TerlEpisode:
     env_index: int = 0
 
 
+def _episode(entry: Mapping[str, Any], row: int | None = None) -> TerlEpisode:
+    """The episode in a single env's ``entry``, or in row ``row`` of a vector env's."""
+
+    def field(key: EpisodeKey) -> Any:
+        return entry[key] if row is None else entry[key][row]
+
+    return TerlEpisode(
+        raw_return=float(field(EpisodeKey.RAW_RETURN)),
+        shaped_return=float(field(EpisodeKey.SHAPED_RETURN)),
+        bits_per_step=float(field(EpisodeKey.BITS_PER_STEP)),
+        length=int(field(EpisodeKey.LENGTH)),
+        env_index=0 if row is None else row,
+    )
+
+
 def _episodes_in(info: Mapping[str, Any]) -> list[TerlEpisode]:
-    entry = info.get(EPISODE_KEY)
+    entry = info.get(InfoKey.EPISODE)
     if not isinstance(entry, Mapping):
         return []
-    missing = [name for name in _FIELDS if name not in entry]
+    missing = [key for key in EpisodeKey if key not in entry]
     if missing:
-        raise ValueError(f"info[{EPISODE_KEY!r}] lacks {', '.join(missing)}: not a TERL entry")
-    if np.ndim(entry["raw_return"]) == 0:  # a single env's info
-        return [TerlEpisode(*(float(entry[n]) for n in _FIELDS[:3]), int(entry["length"]))]
-    mask = np.asarray(info.get(f"_{EPISODE_KEY}", np.ones(len(entry["raw_return"]), bool)))
-    return [
-        TerlEpisode(*(float(entry[n][i]) for n in _FIELDS[:3]), int(entry["length"][i]), int(i))
-        for i in np.flatnonzero(mask)
-    ]
+        raise ValueError(f"info['{InfoKey.EPISODE}'] lacks {', '.join(missing)}: not a TERL entry")
+    if np.ndim(entry[EpisodeKey.RAW_RETURN]) == 0:  # a single env's info
+        return [_episode(entry)]
+    mask = info.get(f"_{InfoKey.EPISODE}", np.ones(len(entry[EpisodeKey.RAW_RETURN]), bool))
+    return [_episode(entry, int(i)) for i in np.flatnonzero(np.asarray(mask))]
 
 
 def finished_episodes(info: Mapping[str, Any]) -> list[TerlEpisode]:

@@ -366,7 +366,8 @@ class OnlineEntropyTrainer:
         device: The torch device of the model.
         model: The encoder and predictor being trained.
         optimizer: Adam over the model's parameters.
-        fast: NumPy views of the model's weights for per-step scoring; refreshed after updates.
+        numpy_model: The model in NumPy (:class:`~terl_wrappers.NumpyEntropyModel`), for
+            per-step scoring: views of its weights on the CPU, refreshed after updates.
         num_updates: Gradient updates applied so far.
         num_skipped_updates: Updates skipped because their loss or gradient was not finite.
         last_loss: Loss (mean negative ``log q``, nats) of the last update; NaN before the first.
@@ -393,7 +394,7 @@ class OnlineEntropyTrainer:
                 torch.manual_seed(seed)
             self.model = TrajectoryEntropyModel(model_config).to(self.device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=self.training.learning_rate)
-        self.fast = NumpyEntropyModel(self.model)
+        self.numpy_model = NumpyEntropyModel(self.model)
         self._rng = np.random.default_rng(seed)
 
         capacity, obs_dim, act_dim = (
@@ -541,8 +542,8 @@ class OnlineEntropyTrainer:
             self.num_skipped_updates += 1
             return loss_value
         self.optimizer.step()
-        if not self.fast.shares_memory:
-            self.fast.refresh()
+        if not self.numpy_model.shares_memory:
+            self.numpy_model.refresh()
         self.num_updates += 1
         self.last_loss = loss_value
         if self._alpha_optimizer is not None:
@@ -616,7 +617,7 @@ class OnlineEntropyTrainer:
             self._alpha_optimizer.load_state_dict(state["alpha_optimizer"])
             _set_learning_rate(self._alpha_optimizer, self.training.alpha_lr)
             self.alpha = float(state["alpha"])
-        self.fast.refresh()
+        self.numpy_model.refresh()
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write model and optimizer to ``path`` atomically."""

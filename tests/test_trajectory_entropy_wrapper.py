@@ -389,7 +389,7 @@ def test_asymmetric_action_bounds_are_normalized_from_the_space():
 
 
 def test_the_per_step_normalization_and_finite_check_match_numpy_bit_for_bit():
-    from terl_wrappers.wrappers.trajectory_entropy import all_finite
+    from terl_wrappers.scoring import all_finite
 
     rng = np.random.default_rng(0)
     unit = ActionNormalizer(spaces.Box(-1, 1, (6,), np.float64))  # DMC's bounds: no rescaling

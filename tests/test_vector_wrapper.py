@@ -13,7 +13,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from terl_wrappers import TrajectoryEntropyVectorWrapper, TrajectoryEntropyWrapper
 from terl_wrappers.envs.factory import register_dm_control
 from terl_wrappers.online_trainer import TerlConfig
-from terl_wrappers.wrappers.vector import SKIP_AUTORESET
+from terl_wrappers.scoring import SkipReason
 
 LENGTHS = (5, 7, 4)  # staggered episode ends
 
@@ -58,7 +58,7 @@ def run_side_by_side(vector, singles, steps: int, rng: np.random.Generator):
         done = terminated | truncated
         for i in range(n):
             if mode == AutoresetMode.NEXT_STEP and pending[i]:
-                assert info["terl_skipped"][i] == SKIP_AUTORESET
+                assert info["terl_skipped"][i] == SkipReason.AUTORESET
                 assert math.isnan(info["terl_log_q"][i]) and rewards[i] == 0.0
                 singles[i].reset()
                 reset_steps += 1
@@ -111,7 +111,7 @@ def test_pooled_transitions_never_cross_episodes_and_skip_reset_steps(periodic_e
     steps, reset_steps = 40, 0
     for _ in range(steps):
         _, _, _, _, info = vector.step(rng.uniform(-1, 1, (3, 2)))
-        reset_steps += int(sum(s == SKIP_AUTORESET for s in info["terl_skipped"]))
+        reset_steps += int(sum(s == SkipReason.AUTORESET for s in info["terl_skipped"]))
     trainer, n = vector.trainer, len(vector.trainer)
     assert n == 3 * steps - reset_steps
     assert (reset_steps > 0) == (mode == AutoresetMode.NEXT_STEP)
@@ -305,7 +305,8 @@ def test_vector_copies_score_with_their_own_weights_and_alpha_follows_target_bit
     assert np.allclose(info["terl_alpha"], clone.alpha, rtol=0.05)
     # The clone's batched NumPy scores equal its own torch model's.
     z = clone.trainer.model.encode(torch.zeros(1, 3)).detach().numpy()[0]
-    np.testing.assert_allclose(clone.trainer.fast.encode(np.zeros(3, np.float32)), z, atol=1e-5)
+    z_numpy = clone.trainer.numpy_model.encode(np.zeros(3, np.float32))
+    np.testing.assert_allclose(z_numpy, z, atol=1e-5)
 
 
 def test_vector_huge_observations_are_skipped_and_actions_are_shape_checked(periodic_env_cls):
@@ -318,12 +319,12 @@ def test_vector_huge_observations_are_skipped_and_actions_are_shape_checked(peri
         batch_size=8,
     )
     envs.reset(seed=0)
-    core = envs._core
+    scorer = envs._scorer
     for step in range(60):
         actions = np.zeros((2, 2), np.float32)
         if 20 <= step < 30:  # what the inner envs returned last is absurdly large (finite)
-            core._flat_obs[0] *= np.float32(1e30)
-            core._z_ok[0] = False
+            scorer._flat_obs[0] *= np.float32(1e30)
+            scorer._z_ok[0] = False
         _, rewards, _, _, info = envs.step(actions)
         assert np.isfinite(rewards).all()
         assert all(torch.isfinite(p).all() for p in envs.model.parameters())

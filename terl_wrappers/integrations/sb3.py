@@ -32,19 +32,14 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepR
 from stable_baselines3.common.vec_env.vec_normalize import VecNormalize
 
 from terl_wrappers.online_trainer import TerlConfig
-from terl_wrappers.wrappers.trajectory_entropy import (
-    INFO_ALPHA,
-    INFO_BITS,
-    INFO_BONUS,
-    INFO_BONUS_ON,
-    INFO_EPISODE,
-    INFO_LOG_Q,
-    INFO_RAW_REWARD,
-    INFO_SKIPPED,
-    make_trainer,
+from terl_wrappers.scoring import (
+    BatchScorer,
+    EpisodeKey,
+    InfoKey,
+    ScorerControls,
+    row_entries,
     warn_if_normalized,
 )
-from terl_wrappers.wrappers.vector import BatchedTrajectoryEntropy, SharedModelControls
 
 __all__ = [
     "TerlCallback",
@@ -55,15 +50,15 @@ __all__ = [
 ]
 
 
-class TerlVecEnvWrapper(SharedModelControls, VecEnvWrapper):
+class TerlVecEnvWrapper(ScorerControls, VecEnvWrapper):
     """TERL for an SB3 ``VecEnv``: one shared model, one batched forward per step.
 
     SB3 vector envs reset a finished sub-environment at once and keep the final observation in
     ``infos[i]["terminal_observation"]``; the last transition of an episode is scored with it. Each
-    ``infos[i]`` gets the single-env wrapper's keys (``terl_raw_reward``, ``terl_log_q``,
-    ``terl_bonus``, ``terl_bits``, ``terl_alpha``, ``terl_skipped`` as Python values) and, when
-    the episode ends, ``terl_episode`` (``raw_return``, ``shaped_return``, ``bits_per_step``,
-    ``length``).
+    ``infos[i]`` gets the single-env wrapper's entries (:class:`~terl_wrappers.scoring.InfoKey`)
+    as Python values: ``terl_raw_reward``, ``terl_log_q``, ``terl_bonus``, ``terl_bits``,
+    ``terl_alpha``, ``terl_bonus_on``, ``terl_skipped`` and, when the episode ends,
+    ``terl_episode`` (``raw_return``, ``shaped_return``, ``bits_per_step``, ``length``).
     Rewards are float32, as SB3 vector envs return them.
 
     Args:
@@ -91,10 +86,9 @@ class TerlVecEnvWrapper(SharedModelControls, VecEnvWrapper):
     def __init__(self, venv: VecEnv, config: TerlConfig | None = None, **settings: Any) -> None:
         super().__init__(venv)
         self.config = TerlConfig.with_settings(config, **settings)
-        self.trainer, flattener, normalizer = make_trainer(
+        self._scorer = BatchScorer(
             venv.observation_space, venv.action_space, self.config, venv.num_envs
         )
-        self._core = BatchedTrajectoryEntropy(self.trainer, flattener, normalizer, venv.num_envs)
         warn_if_normalized(venv, extra=(VecNormalize,))
         self._actions: np.ndarray | None = None
         self.last_episode_starts: np.ndarray | None = None
@@ -102,7 +96,7 @@ class TerlVecEnvWrapper(SharedModelControls, VecEnvWrapper):
     def reset(self) -> VecEnvObs:
         """Reset all sub-environments and start new action histories."""
         obs = self.venv.reset()
-        self._core.begin(self._core.flatten.batch(obs, self.num_envs))
+        self._scorer.begin(self._scorer.flatten.batch(obs, self.num_envs))
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
@@ -112,40 +106,28 @@ class TerlVecEnvWrapper(SharedModelControls, VecEnvWrapper):
 
     def step_wait(self) -> VecEnvStepReturn:
         """Score the step; rewards become ``r + alpha * log q``."""
-        if not self._core.started or self._actions is None:
+        scorer = self._scorer
+        if not scorer.started or self._actions is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         obs, rewards, dones, infos = self.venv.step_wait()
-        core, n = self._core, self.num_envs
-        continue_flat = core.flatten.batch(obs, n)
+        continue_flat = scorer.flatten.batch(obs, self.num_envs)
         next_flat = continue_flat
         done_rows = np.flatnonzero(dones)
         if done_rows.size:
             next_flat = continue_flat.copy()
             for i in done_rows:
-                next_flat[i] = core.flatten(infos[i]["terminal_observation"])
+                next_flat[i] = scorer.flatten(infos[i]["terminal_observation"])
         raw = np.asarray(rewards, dtype=np.float64)
-        self.last_episode_starts = core.at_episode_start
-        scores = core.step(core.normalize.batch(self._actions), next_flat, raw)
-        stats = core.episode_stats() if done_rows.size else None
+        self.last_episode_starts = scorer.at_episode_start
+        shaped, entries = scorer.step(scorer.normalize.batch(self._actions), next_flat, raw)
         for i, info in enumerate(infos):
-            info[INFO_RAW_REWARD] = float(raw[i])
-            info[INFO_LOG_Q] = float(scores.log_q[i])
-            info[INFO_BONUS] = float(scores.bonus[i])
-            info[INFO_BITS] = float(scores.bits[i])
-            info[INFO_ALPHA] = scores.alpha
-            info[INFO_BONUS_ON] = scores.bonus_on
-            info[INFO_SKIPPED] = scores.skipped[i]
-        if stats is not None:
+            info.update(row_entries(entries, i))
+        if done_rows.size:
+            episodes = scorer.episode_entries()
             for i in done_rows:
-                infos[i][INFO_EPISODE] = {
-                    "raw_return": float(stats["raw_return"][i]),
-                    "shaped_return": float(stats["shaped_return"][i]),
-                    "bits_per_step": float(stats["bits_per_step"][i]),
-                    "length": int(stats["length"][i]),
-                }
-            core.begin(continue_flat, np.asarray(dones, dtype=bool))
-        shaped = (raw + scores.bonus).astype(np.float32)
-        return obs, shaped, dones, infos
+                infos[i][InfoKey.EPISODE] = row_entries(episodes, i)
+            scorer.begin(continue_flat, np.asarray(dones, dtype=bool))
+        return obs, shaped.astype(np.float32), dones, infos
 
 
 def find_terl_vec_env(venv: VecEnv) -> TerlVecEnvWrapper | None:
@@ -236,10 +218,10 @@ class TerlReplayBuffer(ReplayBuffer):
     ) -> None:
         """Store a step of all sub-environments with its raw reward and previous action."""
         try:
-            raw = [info[INFO_RAW_REWARD] for info in infos]
+            raw = [info[InfoKey.RAW_REWARD] for info in infos]
         except KeyError as err:
             raise KeyError(
-                f"TerlReplayBuffer needs info[{INFO_RAW_REWARD!r}]: collect with a TERL-wrapped "
+                f"TerlReplayBuffer needs info['{InfoKey.RAW_REWARD}']: collect with a TERL-wrapped "
                 "env (TerlVecEnvWrapper)"
             ) from err
         starting = self._starting
@@ -329,10 +311,11 @@ class TerlCallback(BaseCallback):
             buffer.attach(self._terl)
 
     def _on_step(self) -> bool:
-        finished = [info[INFO_EPISODE] for info in self.locals["infos"] if INFO_EPISODE in info]
+        infos = self.locals["infos"]
+        finished = [info[InfoKey.EPISODE] for info in infos if InfoKey.EPISODE in info]
         if finished:
             self._episodes.extend(finished)
-            for key in ("raw_return", "shaped_return", "bits_per_step"):
+            for key in (EpisodeKey.RAW_RETURN, EpisodeKey.SHAPED_RETURN, EpisodeKey.BITS_PER_STEP):
                 values = [episode[key] for episode in self._episodes]
                 self.logger.record(f"terl/ep_{key}_mean", float(np.mean(values)))
             if self._terl is not None:
