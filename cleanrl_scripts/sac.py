@@ -32,11 +32,11 @@ from terl_wrappers.rl import (
     dual_step,
     episode_seed,
     evaluate,
-    finish,
     make_envs,
     record_training_video,
     setup_torch,
     soft_update,
+    write_run_outputs,
 )
 
 SCRIPT = "sac"
@@ -53,8 +53,8 @@ def main(args: Args) -> dict[str, float]:
     folder = RunFolder(args, SCRIPT)
     np_rng = np.random.default_rng(args.seed)
 
-    env, eval_env, scaler = make_envs(args)
-    obs_dim, action_dim = env.observation_space.shape[0], scaler.dim
+    env, eval_env, action_normalizer = make_envs(args)
+    obs_dim, action_dim = env.observation_space.shape[0], action_normalizer.dim
 
     # ---- networks: the actor sees the raw state; twin critics (one fused module) and targets.
     actor = SquashedGaussianActor(
@@ -109,7 +109,7 @@ def main(args: Args) -> dict[str, float]:
             action = np_rng.uniform(-1.0, 1.0, action_dim).astype(np.float32)
         else:
             action = policy.act(obs, deterministic=False)
-        next_obs, reward, terminated, truncated, _ = env.step(scaler.to_env(action))
+        next_obs, reward, terminated, truncated, _ = env.step(action_normalizer.to_env(action))
         rb.add(obs, action, reward, next_obs, terminated, prev_action, episode_length)
         obs, prev_action = next_obs, action
         episode_return += float(reward)
@@ -161,7 +161,9 @@ def main(args: Args) -> dict[str, float]:
         if step % args.log_every == 0:
             log.sps(step)
         if step % args.eval_every == 0 or step == args.total_timesteps:
-            result = evaluate(policy, eval_env, scaler, args.eval_episodes, seed=EVAL_SEED)
+            result = evaluate(
+                policy, eval_env, action_normalizer, args.eval_episodes, seed=EVAL_SEED
+            )
             log.evaluation(step, result.returns)
         log.progress.update(1)
 
@@ -181,7 +183,7 @@ def main(args: Args) -> dict[str, float]:
     eval_env.close()
 
     # ---- outputs: the policy, the final evaluation's trajectories and a summary.
-    return finish(args, SCRIPT, folder=folder, policy=policy, result=result)
+    return write_run_outputs(args, SCRIPT, folder=folder, policy=policy, result=result)
 
 
 if __name__ == "__main__":

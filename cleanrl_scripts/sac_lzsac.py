@@ -43,11 +43,11 @@ from terl_wrappers.rl import (
     dual_step,
     episode_seed,
     evaluate,
-    finish,
     make_envs,
     record_training_video,
     setup_torch,
     soft_update,
+    write_run_outputs,
 )
 
 SCRIPT = "sac_lzsac"
@@ -78,8 +78,8 @@ def main(args: Args) -> dict[str, float]:
     folder = RunFolder(args, SCRIPT)
     np_rng = np.random.default_rng(args.seed)
 
-    env, eval_env, scaler = make_envs(args)
-    obs_dim, action_dim = env.observation_space.shape[0], scaler.dim
+    env, eval_env, action_normalizer = make_envs(args)
+    obs_dim, action_dim = env.observation_space.shape[0], action_normalizer.dim
     cost = CompressionCost(args.codec, args.quantization)
 
     # ---- networks: SAC's (actor on the raw state, fused twin critics and their targets).
@@ -140,7 +140,7 @@ def main(args: Args) -> dict[str, float]:
             action = np_rng.uniform(-1.0, 1.0, action_dim).astype(np.float32)
         else:
             action = policy.act(obs, deterministic=False)
-        next_obs, reward, terminated, truncated, _ = env.step(scaler.to_env(action))
+        next_obs, reward, terminated, truncated, _ = env.step(action_normalizer.to_env(action))
         rb.add(obs, action, reward, next_obs, terminated, prev_action, episode_length)
         obs, prev_action = next_obs, action
         episode_return += float(reward)
@@ -205,7 +205,9 @@ def main(args: Args) -> dict[str, float]:
         if step % args.log_every == 0:
             log.sps(step)
         if step % args.eval_every == 0 or step == args.total_timesteps:
-            result = evaluate(policy, eval_env, scaler, args.eval_episodes, seed=EVAL_SEED)
+            result = evaluate(
+                policy, eval_env, action_normalizer, args.eval_episodes, seed=EVAL_SEED
+            )
             log.evaluation(step, result.returns)
         log.progress.update(1)
 
@@ -226,7 +228,7 @@ def main(args: Args) -> dict[str, float]:
 
     # ---- outputs: the policy, the final evaluation's trajectories and a summary.
     summary_extra = {"codec": args.codec}
-    return finish(
+    return write_run_outputs(
         args, SCRIPT, folder=folder, policy=policy, result=result, summary_extra=summary_extra
     )
 

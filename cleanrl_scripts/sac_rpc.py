@@ -44,12 +44,12 @@ from terl_wrappers.rl import (
     dual_step,
     episode_seed,
     evaluate,
-    finish,
     gaussian_kl,
     make_envs,
     record_training_video,
     setup_torch,
     soft_update,
+    write_run_outputs,
 )
 
 SCRIPT = "sac_rpc"
@@ -108,8 +108,8 @@ def main(args: Args) -> dict[str, float]:
     folder = RunFolder(args, SCRIPT)
     np_rng = np.random.default_rng(args.seed)
 
-    env, eval_env, scaler = make_envs(args)
-    obs_dim, action_dim = env.observation_space.shape[0], scaler.dim
+    env, eval_env, action_normalizer = make_envs(args)
+    obs_dim, action_dim = env.observation_space.shape[0], action_normalizer.dim
 
     # ---- networks: stochastic encoder, latent model, linear actor head on z, twin critics on s.
     encoder = GaussianEncoder(
@@ -186,7 +186,7 @@ def main(args: Args) -> dict[str, float]:
             action = np_rng.uniform(-1.0, 1.0, action_dim).astype(np.float32)
         else:
             action = policy.act(obs, deterministic=False)
-        next_obs, reward, terminated, truncated, _ = env.step(scaler.to_env(action))
+        next_obs, reward, terminated, truncated, _ = env.step(action_normalizer.to_env(action))
         rb.add(obs, action, reward, next_obs, terminated, prev_action, episode_length)
         obs, prev_action = next_obs, action
         episode_return += float(reward)
@@ -257,7 +257,9 @@ def main(args: Args) -> dict[str, float]:
         if step % args.log_every == 0:
             log.sps(step)
         if step % args.eval_every == 0 or step == args.total_timesteps:
-            result = evaluate(policy, eval_env, scaler, args.eval_episodes, seed=EVAL_SEED)
+            result = evaluate(
+                policy, eval_env, action_normalizer, args.eval_episodes, seed=EVAL_SEED
+            )
             log.evaluation(step, result.returns)
         log.progress.update(1)
 
@@ -278,7 +280,7 @@ def main(args: Args) -> dict[str, float]:
 
     # ---- outputs: the policy (deterministic: acts on the encoder's mean), trajectories, summary.
     lam = log_lambda.exp().item()
-    return finish(
+    return write_run_outputs(
         args,
         SCRIPT,
         folder=folder,

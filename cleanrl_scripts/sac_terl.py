@@ -36,8 +36,8 @@ import tyro
 from torch import nn
 
 from terl_wrappers import EntropyModelConfig, TrajectoryEntropyModel, paper_alpha
+from terl_wrappers.dual_ascent import TARGET_BITS_LIMIT, AlphaDualAscent, target_bits_within_limit
 from terl_wrappers.entropy_model import LOG_2, trajectory_log_q
-from terl_wrappers.online_trainer import TARGET_BITS_LIMIT
 from terl_wrappers.rl import (
     EVAL_SEED,
     EvalResult,
@@ -53,11 +53,11 @@ from terl_wrappers.rl import (
     dual_step,
     episode_seed,
     evaluate,
-    finish,
     make_envs,
     record_training_video,
     setup_torch,
     soft_update,
+    write_run_outputs,
 )
 
 SCRIPT = "sac_terl"
@@ -95,7 +95,7 @@ class Args(SACArgs):
         if self.terl_hidden_dim < 1:
             raise ValueError("--terl-hidden-dim must be positive")
         # As the wrapper's target_bits: NaN or a huge gap would make alpha NaN or freeze it.
-        if not (math.isfinite(self.target_bits) and abs(self.target_bits) <= TARGET_BITS_LIMIT):
+        if not target_bits_within_limit(self.target_bits):
             raise ValueError(
                 f"--target-bits must be a finite number of bits per step within "
                 f"+-{TARGET_BITS_LIMIT:g}, got {self.target_bits}"
@@ -113,8 +113,8 @@ def main(args: Args) -> dict[str, float]:
     folder = RunFolder(args, SCRIPT)
     np_rng = np.random.default_rng(args.seed)
 
-    env, eval_env, scaler = make_envs(args)
-    obs_dim, action_dim = env.observation_space.shape[0], scaler.dim
+    env, eval_env, action_normalizer = make_envs(args)
+    obs_dim, action_dim = env.observation_space.shape[0], action_normalizer.dim
 
     # ---- networks: encoder + predictor (the entropy model), actor on z, twin critics on s.
     model = TrajectoryEntropyModel(
@@ -146,7 +146,6 @@ def main(args: Args) -> dict[str, float]:
     # log(0) = -inf keeps alpha = 0 exact (TERL with alpha = 0 is SAC on z).
     log_alpha = torch.tensor(math.log(alpha_init) if alpha_init > 0 else -math.inf, device=device)
     log_alpha.requires_grad_(args.autotune_alpha)
-    log_alpha_bounds = (math.log(1e-8), 0.0)
     # One objective trains actor, encoder and predictor: one optimizer, two learning rates.
     # LeanAdam is torch.optim.Adam(fused=True), bit for bit, with less bookkeeping around the
     # kernel: SAC's many small optimizer steps spend much of their time there (rl/optim.py).
@@ -159,6 +158,8 @@ def main(args: Args) -> dict[str, float]:
     critic_optimizer = LeanAdam(critic.parameters(), lr=args.q_lr)
     temperature_optimizer = LeanAdam([log_temperature], lr=args.temperature_lr)
     alpha_optimizer = LeanAdam([log_alpha], lr=args.alpha_lr)
+    # --autotune-alpha: the wrapper's dual ascent, with its bounds (alpha in [1e-8, 1]).
+    alpha_dual = AlphaDualAscent(log_alpha, alpha_optimizer, args.target_bits)
     rb = ReplayBuffer(obs_dim, action_dim, args.buffer_size, device, seed=args.seed)
 
     # ---- what a checkpoint holds: every module, optimizer and tensor, the replay and the RNGs.
@@ -183,7 +184,7 @@ def main(args: Args) -> dict[str, float]:
 
     def evaluation_bits(result: EvalResult) -> float:
         """Bits per step of the evaluation's actions under the current predictor."""
-        normalized = np.stack([scaler.to_normalized(a) for a in result.actions])
+        normalized = np.stack([action_normalizer.to_normalized(a) for a in result.actions])
         log_q = trajectory_log_q(model, result.states, normalized, result.lengths)
         return float(-log_q.mean() / LOG_2)
 
@@ -203,7 +204,7 @@ def main(args: Args) -> dict[str, float]:
             action = np_rng.uniform(-1.0, 1.0, action_dim).astype(np.float32)
         else:
             action = policy.act(obs, deterministic=False)
-        next_obs, reward, terminated, truncated, _ = env.step(scaler.to_env(action))
+        next_obs, reward, terminated, truncated, _ = env.step(action_normalizer.to_env(action))
         rb.add(obs, action, reward, next_obs, terminated, prev_action, episode_length)
         obs, prev_action = next_obs, action
         episode_return += float(reward)
@@ -271,10 +272,7 @@ def main(args: Args) -> dict[str, float]:
                     dual_step(temperature_optimizer, log_temperature, entropy_gap)
                 if args.autotune_alpha:
                     # Dual ascent: alpha grows while the bits per step exceed the target.
-                    bits = -log_q.detach().mean() / LOG_2
-                    dual_step(alpha_optimizer, log_alpha, bits - args.target_bits)
-                    with torch.no_grad():
-                        log_alpha.clamp_(*log_alpha_bounds)
+                    alpha_dual.step(-log_q.detach().mean() / LOG_2)
             if global_step % args.target_network_frequency == 0:
                 soft_update(critic_target, critic, args.tau)
 
@@ -295,7 +293,9 @@ def main(args: Args) -> dict[str, float]:
         if step % args.log_every == 0:
             log.sps(step)
         if step % args.eval_every == 0 or step == args.total_timesteps:
-            result = evaluate(policy, eval_env, scaler, args.eval_episodes, seed=EVAL_SEED)
+            result = evaluate(
+                policy, eval_env, action_normalizer, args.eval_episodes, seed=EVAL_SEED
+            )
             eval_bits = evaluation_bits(result)
             log.evaluation(step, result.returns)
             log.scalars(step, {"eval/bits_per_step": eval_bits})
@@ -318,7 +318,7 @@ def main(args: Args) -> dict[str, float]:
 
     # ---- outputs: the policy (with the whole entropy model), trajectories and a summary.
     alpha = log_alpha.exp().item()
-    return finish(
+    return write_run_outputs(
         args,
         SCRIPT,
         folder=folder,

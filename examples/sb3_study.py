@@ -142,7 +142,7 @@ class EvaluateAndCheckpoint(BaseCallback):
         super().__init__()
         self.args, self.folder, self.terl = args, folder, terl
         self.eval_env = make_env(args.env_id, **episode_limit(args))
-        self.scaler = ActionNormalizer(self.eval_env.action_space)
+        self.action_normalizer = ActionNormalizer(self.eval_env.action_space)
         self.writer = SummaryWriter(str(folder))
         self.result = None
 
@@ -150,7 +150,7 @@ class EvaluateAndCheckpoint(BaseCallback):
         self.result = evaluate(
             policy_from_sb3(self.model),
             self.eval_env,
-            self.scaler,
+            self.action_normalizer,
             self.args.eval_episodes,
             seed=EVAL_SEED,
         )

@@ -177,3 +177,30 @@ def load_torch_file(path: str | os.PathLike[str], *, what: str) -> Any:
         raise
     except Exception as err:  # torch raises many kinds for bad bytes; each means the same here
         raise unreadable(path, what, _unreadable_reason(path, size, err)) from None
+
+
+def check_format_version(
+    path: str | os.PathLike[str], version: object, what: str, supported: int
+) -> None:
+    """Refuse a file whose format version is not the one this code reads.
+
+    Args:
+        path: The file, for the message.
+        version: The version the file records.
+        what: The file's role, for the message (``"policy file"``, ``"run checkpoint"``).
+        supported: The version this code reads.
+
+    Raises:
+        ValueError: If ``version`` is not ``supported``.
+
+    Example:
+        >>> check_format_version("runs/a/model.pt", 2, "policy file", 1)
+        Traceback (most recent call last):
+        ...
+        ValueError: runs/a/model.pt is a policy file of format version 2; this ... reads version 1
+    """
+    if version != supported:
+        raise ValueError(
+            f"{path} is a {what} of format version {version!r}; this terl-wrappers reads "
+            f"version {supported}"
+        )

@@ -12,6 +12,14 @@ from typing import Any
 import numpy as np
 import torch
 
+from terl_wrappers.dual_ascent import (
+    ALPHA_BOUNDS,
+    TARGET_BITS_LIMIT,
+    AlphaDualAscent,
+    alpha_bounds_text,
+    alpha_within_bounds,
+    target_bits_within_limit,
+)
 from terl_wrappers.entropy_model import (
     LOG_2,
     EntropyModelConfig,
@@ -23,19 +31,6 @@ from terl_wrappers.io import atomic_torch_save, load_torch_file
 CHECKPOINT_FORMAT = "terl-wrappers/entropy-model"
 #: Version 2 added the bonus weight alpha and its dual ascent.
 CHECKPOINT_VERSION = 2
-#: Bounds of alpha under dual ascent (``target_bits``), as in ``sac_terl.py --autotune-alpha``.
-ALPHA_BOUNDS = (1e-8, 1.0)
-#: Relative slack with which alpha is checked against :data:`ALPHA_BOUNDS` (by the config, the
-#: ``alpha`` setter and loading). ``log alpha`` is a float32 tensor: its clamp at ``log 1e-8``
-#: holds alpha at 9.999997e-09, and float32 rounding moves alpha by up to about 1e-6 of itself
-#: near 1e-8. Every alpha that dual ascent reaches is within the slack.
-ALPHA_BOUNDS_RTOL = 1e-5
-#: Largest ``|target_bits|`` (bits per step) accepted. The sharpest predictor costs about -5.9
-#: bits per action dimension (its log std bound -5) and an uninformed one a few bits, so no task
-#: needs a budget a million bits from zero. Far larger targets only break the float32 dual step:
-#: its squared gradient (the gap in bits) overflows from about 1.8e19 and freezes alpha, and the
-#: gap itself overflows beyond 3.4e38 and makes alpha NaN.
-TARGET_BITS_LIMIT = 1e6
 #: Largest seed: ``torch.manual_seed`` takes at most a 64-bit unsigned integer.
 MAX_SEED = 2**64 - 1
 
@@ -67,18 +62,6 @@ def validate_alpha(alpha: float) -> float:
     if not math.isfinite(alpha) or alpha < 0:
         raise ValueError(f"alpha must be finite and >= 0, got {alpha}")
     return alpha
-
-
-def alpha_within_bounds(alpha: float) -> bool:
-    """Whether ``alpha`` is in :data:`ALPHA_BOUNDS` up to :data:`ALPHA_BOUNDS_RTOL` (as every
-    alpha that dual ascent reaches is)."""
-    low, high = ALPHA_BOUNDS
-    return low * (1 - ALPHA_BOUNDS_RTOL) <= alpha <= high * (1 + ALPHA_BOUNDS_RTOL)
-
-
-def _alpha_bounds_text() -> str:
-    low, high = ALPHA_BOUNDS
-    return f"[{low:g}, {high:g}] (ALPHA_BOUNDS, up to a relative {ALPHA_BOUNDS_RTOL:g})"
 
 
 def _integer(name: str, value: object, minimum: int) -> int:
@@ -191,7 +174,7 @@ class TrainingConfig:
             object.__setattr__(self, name, value)
         if self.target_bits is not None:
             bits = real_number("target_bits", self.target_bits)
-            if not (math.isfinite(bits) and abs(bits) <= TARGET_BITS_LIMIT):
+            if not target_bits_within_limit(bits):
                 raise ValueError(
                     f"target_bits must be None or a finite number of bits per step with "
                     f"|target_bits| <= {TARGET_BITS_LIMIT:g} (TARGET_BITS_LIMIT), got {bits}"
@@ -201,7 +184,7 @@ class TrainingConfig:
                 raise ValueError("target_bits needs a positive starting alpha")
             if not alpha_within_bounds(self.alpha):
                 raise ValueError(
-                    f"under target_bits the starting alpha must be in {_alpha_bounds_text()}, "
+                    f"under target_bits the starting alpha must be in {alpha_bounds_text()}, "
                     f"where dual ascent keeps alpha; got alpha={self.alpha}: pass a starting "
                     "alpha in that range, or target_bits=None for a fixed alpha"
                 )
@@ -379,13 +362,16 @@ class OnlineEntropyTrainer:
         self.training = training or TrainingConfig()
         self.device = torch.device(self.training.device)
         self._alpha = self.training.alpha
-        self._log_alpha: torch.Tensor | None = None
-        self._alpha_optimizer: torch.optim.Optimizer | None = None
+        self._alpha_dual: AlphaDualAscent | None = None
         if self.training.target_bits is not None:
             low, high = ALPHA_BOUNDS
             start = math.log(min(max(self._alpha, low), high))
-            self._log_alpha = torch.tensor(start, requires_grad=True)
-            self._alpha_optimizer = torch.optim.Adam([self._log_alpha], lr=self.training.alpha_lr)
+            log_alpha = torch.tensor(start, requires_grad=True)
+            self._alpha_dual = AlphaDualAscent(
+                log_alpha,
+                torch.optim.Adam([log_alpha], lr=self.training.alpha_lr),
+                self.training.target_bits,
+            )
             self._alpha = math.exp(start)
         seed = self.training.seed
         with torch.random.fork_rng(devices=[]):
@@ -420,16 +406,13 @@ class OnlineEntropyTrainer:
     @alpha.setter
     def alpha(self, value: float) -> None:
         value = validate_alpha(value)
-        if self._log_alpha is not None:
+        if self._alpha_dual is not None:
             if not alpha_within_bounds(value):
                 raise ValueError(
-                    f"under target_bits alpha must be in {_alpha_bounds_text()}, got {value}; "
+                    f"under target_bits alpha must be in {alpha_bounds_text()}, got {value}; "
                     "set an alpha in that range (dual ascent keeps it there)"
                 )
-            low, high = ALPHA_BOUNDS
-            with torch.no_grad():
-                # Within the slack but past a bound, log alpha stays where the clamp holds it.
-                self._log_alpha.fill_(math.log(value)).clamp_(math.log(low), math.log(high))
+            self._alpha_dual.set_alpha(value)
         self._alpha = value
 
     @property
@@ -545,20 +528,10 @@ class OnlineEntropyTrainer:
             self.fast.refresh()
         self.num_updates += 1
         self.last_loss = loss_value
-        if self._alpha_optimizer is not None:
-            self._dual_step(loss_value / LOG_2)
+        if self._alpha_dual is not None:  # dual ascent on the batch's bits
+            self._alpha_dual.step(loss_value / LOG_2)
+            self._alpha = math.exp(float(self._alpha_dual.log_alpha.detach()))
         return self.last_loss
-
-    def _dual_step(self, bits: float) -> None:
-        """Dual ascent on ``log alpha``: the loss ``-log alpha * (bits - target)``."""
-        assert self._log_alpha is not None and self._alpha_optimizer is not None
-        gap = bits - float(self.training.target_bits)  # type: ignore[arg-type]
-        self._log_alpha.grad = torch.tensor(-gap)
-        self._alpha_optimizer.step()
-        with torch.no_grad():
-            low, high = ALPHA_BOUNDS
-            self._log_alpha.clamp_(math.log(low), math.log(high))
-        self._alpha = math.exp(float(self._log_alpha.detach()))
 
     def state_dict(self) -> dict[str, object]:
         """Model, optimizer and counters as plain values and tensors (no replay buffer)."""
@@ -572,7 +545,7 @@ class OnlineEntropyTrainer:
             "alpha": self._alpha,
             "target_bits": self.training.target_bits,
             "alpha_optimizer": (
-                None if self._alpha_optimizer is None else self._alpha_optimizer.state_dict()
+                None if self._alpha_dual is None else self._alpha_dual.optimizer.state_dict()
             ),
         }
 
@@ -612,9 +585,9 @@ class OnlineEntropyTrainer:
         # load_state_dict restores the saved param groups' learning rates: the config's win.
         _set_learning_rate(self.optimizer, self.training.learning_rate)
         self.num_updates = int(state["num_updates"])
-        if self._alpha_optimizer is not None:  # a learned alpha is state; a fixed one is a setting
-            self._alpha_optimizer.load_state_dict(state["alpha_optimizer"])
-            _set_learning_rate(self._alpha_optimizer, self.training.alpha_lr)
+        if self._alpha_dual is not None:  # a learned alpha is state; a fixed one is a setting
+            self._alpha_dual.optimizer.load_state_dict(state["alpha_optimizer"])
+            _set_learning_rate(self._alpha_dual.optimizer, self.training.alpha_lr)
             self.alpha = float(state["alpha"])
         self.fast.refresh()
 

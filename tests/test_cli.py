@@ -34,14 +34,14 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """``runs/`` as the training scripts write it: 2 methods x 2 seeds of untrained policies."""
     root = tmp_path_factory.mktemp("cli") / "runs"
     env = make_env(CHEETAH, max_episode_steps=20)
-    scaler = ActionNormalizer(env.action_space)
+    action_normalizer = ActionNormalizer(env.action_space)
     for method in ("sac_terl", "sac"):
         for seed in (1, 2):
             torch.manual_seed(seed + 10 * (method == "sac"))
             policy = Policy(SquashedGaussianActor(17, 6, hidden_dim=16)).eval()
             folder = root / f"cheetah-run__{method}__seed{seed}"
             save_policy(folder / "model.pt", policy, algorithm=method, env_id=CHEETAH)
-            result = evaluate(policy, env, scaler, 2, seed=0)
+            result = evaluate(policy, env, action_normalizer, 2, seed=0)
             result.save(folder / "eval_trajectories.npz")
             write_summary(
                 folder / "summary.json",

@@ -19,8 +19,15 @@ from terl_wrappers import TrajectoryEntropyWrapper
 from terl_wrappers.analysis.compression import measure_compressibility
 from terl_wrappers.experiments import SweepState
 from terl_wrappers.io import UnreadableFileError, atomic_torch_save, load_torch_file
-from terl_wrappers.rl import Policy, SquashedGaussianActor, save_policy, write_summary
-from terl_wrappers.rl.common import EvalResult, load_checkpoint, load_policy
+from terl_wrappers.rl import (
+    EvalResult,
+    Policy,
+    SquashedGaussianActor,
+    load_checkpoint,
+    load_policy,
+    save_policy,
+    write_summary,
+)
 
 
 def _policy_bytes(tmp_path: Path) -> bytes:

@@ -145,14 +145,16 @@ def test_squashed_gaussian_log_prob_matches_torch_tanh_transform():
 
 def test_action_normalizer_maps_asymmetric_bounds_and_rejects_unbounded_spaces():
     space = spaces.Box(np.array([-1.0, -0.8, 0.0]), np.array([1.0, 1.1, 4.0]), dtype=np.float32)
-    scaler = ActionNormalizer(space, require_bounds=True)
-    np.testing.assert_allclose(scaler.to_env(-np.ones(3)), space.low)
-    np.testing.assert_allclose(scaler.to_env(np.ones(3)), space.high)
+    action_normalizer = ActionNormalizer(space, require_bounds=True)
+    np.testing.assert_allclose(action_normalizer.to_env(-np.ones(3)), space.low)
+    np.testing.assert_allclose(action_normalizer.to_env(np.ones(3)), space.high)
     a = np.array([0.3, -0.2, 0.9], np.float32)
-    np.testing.assert_allclose(scaler.to_normalized(scaler.to_env(a)), a, atol=1e-6)
+    np.testing.assert_allclose(
+        action_normalizer.to_normalized(action_normalizer.to_env(a)), a, atol=1e-6
+    )
     # The wrapper's float32 map and the scripts' float64 one agree to float32 precision.
-    np.testing.assert_allclose(scaler(scaler.to_env(a)), a, atol=1e-6)
-    assert scaler.to_env(a).dtype == np.float32
+    np.testing.assert_allclose(action_normalizer(action_normalizer.to_env(a)), a, atol=1e-6)
+    assert action_normalizer.to_env(a).dtype == np.float32
     with pytest.raises(ValueError, match="finite bounds"):
         ActionNormalizer(spaces.Box(-np.inf, np.inf, (2,)), require_bounds=True)
     with pytest.raises(TypeError, match="Box action space"):
@@ -250,7 +252,7 @@ def test_policy_file_round_trip_gives_identical_actions(tmp_path):
 
 
 def test_a_policy_file_of_another_format_version_is_refused_by_name(tmp_path):
-    from terl_wrappers.rl.common import POLICY_VERSION
+    from terl_wrappers.rl.policy import POLICY_VERSION
 
     path = save_policy(
         tmp_path / "model.pt", Policy(SquashedGaussianActor(3, 2)), algorithm="sac", env_id="x"
@@ -368,7 +370,7 @@ def test_run_checkpoints_carry_a_version_and_those_written_before_it_load_as_ver
     import dataclasses
 
     from terl_wrappers.rl import load_checkpoint, save_checkpoint
-    from terl_wrappers.rl.common import CHECKPOINT_VERSION
+    from terl_wrappers.rl.checkpoint import CHECKPOINT_VERSION
 
     @dataclasses.dataclass
     class Args:

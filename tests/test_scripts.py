@@ -392,7 +392,7 @@ def test_a_run_name_that_is_not_one_folder_name_is_refused(tmp_path, name, run_n
 
 def test_the_run_folder_refuses_a_run_name_that_leaves_the_output_dir(tmp_path):
     from terl_wrappers.rl import SACArgs
-    from terl_wrappers.rl.run import RunFolder
+    from terl_wrappers.rl.run_folder import RunFolder
 
     # Also for a caller that builds the folder without validate().
     with pytest.raises(ValueError, match=r"--run-name '\.\./x'"):

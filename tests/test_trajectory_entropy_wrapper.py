@@ -11,7 +11,8 @@ from gymnasium import spaces
 from gymnasium.utils.env_checker import check_env
 
 from terl_wrappers import TrajectoryEntropyWrapper, make_env
-from terl_wrappers.online_trainer import ALPHA_BOUNDS, TARGET_BITS_LIMIT, TerlConfig
+from terl_wrappers.dual_ascent import ALPHA_BOUNDS, TARGET_BITS_LIMIT
+from terl_wrappers.online_trainer import TerlConfig
 from terl_wrappers.spaces import ActionNormalizer
 
 
@@ -649,10 +650,10 @@ def test_load_keeps_the_learning_rates_of_the_wrappers_config(tmp_path, periodic
     other.load(path)
     trainer = other.trainer
     assert [g["lr"] for g in trainer.optimizer.param_groups] == [2e-4]
-    assert [g["lr"] for g in trainer._alpha_optimizer.param_groups] == [0.01]
+    assert [g["lr"] for g in trainer._alpha_dual.optimizer.param_groups] == [0.01]
     # The moments and step counts still come from the file.
     saved, loaded = env.trainer.optimizer.state_dict(), trainer.optimizer.state_dict()
     for s, t in zip(saved["state"].values(), loaded["state"].values(), strict=True):
         torch.testing.assert_close(s["exp_avg"], t["exp_avg"])
         assert float(s["step"]) == float(t["step"]) > 0
-    assert trainer._alpha_optimizer.state_dict()["state"][0]["step"] > 0
+    assert trainer._alpha_dual.optimizer.state_dict()["state"][0]["step"] > 0

@@ -48,7 +48,7 @@ from terl_wrappers.analysis.runs import (
 from terl_wrappers.analysis.stats import CONFIDENCE, average_ci, mean_ci
 from terl_wrappers.envs import make_env
 from terl_wrappers.io import atomic_write_text
-from terl_wrappers.rl.common import Policy, evaluate, load_policy
+from terl_wrappers.rl import Policy, evaluate, load_policy
 from terl_wrappers.spaces import ActionNormalizer
 
 #: The paper's rounding (decimals) and compressor.

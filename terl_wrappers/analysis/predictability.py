@@ -179,8 +179,8 @@ def _read_episodes(run: RunInfo) -> Episodes:
             f"{run.folder}: the run's task id is unknown (its summary.json, with env_id, is "
             "missing): copy the summary.json that training wrote back into the folder"
         )
-    obs_dim, scaler = _task_spaces(run.env_id)
-    action_dim = scaler.dim
+    obs_dim, action_normalizer = _task_spaces(run.env_id)
+    action_dim = action_normalizer.dim
     if states.shape[1] != obs_dim or actions.shape[1] != action_dim:
         raise ValueError(
             f"evaluation trajectories {path} hold states of {states.shape[1]} and actions of "
@@ -195,7 +195,7 @@ def _read_episodes(run: RunInfo) -> Episodes:
             f"evaluation trajectories {path}: {'; '.join(problems)} (the policy or the "
             "simulation diverged, or the file was damaged), so no predictor can score them"
         )
-    normalized = np.stack([scaler.to_normalized(a) for a in actions]).astype(np.float32)
+    normalized = np.stack([action_normalizer.to_normalized(a) for a in actions]).astype(np.float32)
     return Episodes(states.astype(np.float32), normalized, lengths.astype(np.int64))
 
 

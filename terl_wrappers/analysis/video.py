@@ -32,7 +32,7 @@ from terl_wrappers.analysis.runs import (
 )
 from terl_wrappers.envs import make_env
 from terl_wrappers.envs.factory import DMC_PREFIX
-from terl_wrappers.rl.common import load_policy
+from terl_wrappers.rl import load_policy
 from terl_wrappers.spaces import ActionNormalizer
 
 #: Playback rate aimed at when ``every`` is not given: about this many frames per second.

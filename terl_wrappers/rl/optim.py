@@ -155,28 +155,3 @@ class _GroupPlan:
     exp_avg_sqs: list[torch.Tensor]
     steps: list[torch.Tensor]
     counter: torch.Tensor
-
-
-def dual_step(optimizer: torch.optim.Optimizer, parameter: torch.Tensor, gap: torch.Tensor) -> None:
-    """One optimizer step on the loss ``-parameter * gap`` of a scalar dual variable.
-
-    SAC's temperature (``log beta``, gap ``mean(log pi) + target entropy``), TERL's alpha and
-    RPC's lambda (gap: the constraint's excess) all minimize such a loss. Its gradient is
-    ``-gap``, so it is set directly: a backward pass through a one-parameter graph costs more
-    than the optimizer step.
-
-    Args:
-        optimizer: The optimizer that holds ``parameter``.
-        parameter: The scalar to update, e.g. ``log_temperature``.
-        gap: The loss's slope, without gradient (``detach`` it).
-
-    Example:
-        >>> import torch
-        >>> log_alpha = torch.zeros((), requires_grad=True)
-        >>> optimizer = LeanAdam([log_alpha], lr=0.1)
-        >>> dual_step(optimizer, log_alpha, torch.tensor(2.0))  # over budget: alpha grows
-        >>> log_alpha.detach()
-        tensor(0.1000)
-    """
-    parameter.grad = -gap
-    optimizer.step()

@@ -24,7 +24,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from terl_wrappers.rl.args import SACArgs
-    from terl_wrappers.rl.run import RunFolder
+    from terl_wrappers.rl.run_folder import RunFolder
 
 
 class Tracking:
