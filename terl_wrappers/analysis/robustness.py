@@ -97,7 +97,7 @@ from terl_wrappers.analysis.runs import (
     torch_threads,
 )
 from terl_wrappers.envs import make_env
-from terl_wrappers.rl.common import Policy, evaluate, load_policy
+from terl_wrappers.rl import Policy, evaluate, load_policy
 from terl_wrappers.spaces import ActionNormalizer
 
 # The protocol's names in one place, wherever they live: the grids with the perturbations'
