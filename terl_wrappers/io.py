@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 import re
 import tempfile
@@ -152,6 +153,32 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike[str]) -> Path:
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically (see :func:`atomic_write`)."""
     return atomic_write(path, lambda f: f.write(text.encode("utf-8")))
+
+
+def read_versioned_json(path: str | os.PathLike[str], what: str, version: int = 1) -> dict:
+    """The JSON object in ``path`` whose ``"version"`` is ``version`` (the records terl keeps
+    beside its results: a sweep's state, a robustness CSV's settings).
+
+    Raises:
+        ValueError: If the file is not JSON, not an object, or of another version; the message
+            calls it "a ``what``".
+
+    Example:
+        >>> import tempfile
+        >>> path = Path(tempfile.mkdtemp()) / "state.json"
+        >>> _ = path.write_text('{"version": 2}')
+        >>> read_versioned_json(path, "sweep state file")
+        Traceback (most recent call last):
+        ...
+        ValueError: ... is not a sweep state file (version 1)
+    """
+    try:
+        data = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path} is not a {what}: {err}") from err
+    if not isinstance(data, dict) or data.get("version") != version:
+        raise ValueError(f"{path} is not a {what} (version {version})")
+    return data
 
 
 def _torch_detail(err: Exception) -> str:

@@ -71,3 +71,14 @@ def test_analysis_chain_runs_every_command_on_a_run(tmp_path):
     for name in ("robustness.csv", "compression.csv", "tables.md", "gait_filmstrip.png"):
         assert (out_dir / name).is_file(), name
     assert list((out_dir / "videos").glob("*.mp4"))
+
+
+def test_bench_threads_times_each_count_beside_busy_processes_and_stops_them(tmp_path):
+    results = tmp_path / "threads.md"
+    out = run(sys.executable, str(BENCHMARKS / "bench_threads.py"), "--busy", "0", "1",
+              "--threads", "1", "--steps", "150", "--learning-starts", "256", "--repeats", "1",
+              "--results", str(results))  # fmt: skip
+    assert "| 0 | 1 |" in out and "| 1 | 1 |" in out
+    assert "spin loops at nice 19" in results.read_text()
+    spinners = subprocess.run(["pgrep", "-f", "os.nice(int(sys.argv"], capture_output=True)
+    assert spinners.stdout == b"", "a busy process outlived the benchmark"

@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from terl_wrappers.analysis.runs import run_cells, run_fields
-from terl_wrappers.io import atomic_write_text, read_csv_rows, write_csv_rows
+from terl_wrappers.io import atomic_write_text, read_csv_rows, read_versioned_json, write_csv_rows
 
 #: ``perturbation`` and ``level`` of the unperturbed rows.
 BASELINE = "none"
@@ -168,13 +168,7 @@ def _read_record(path: Path, csv_path: Path) -> dict[str, Any]:
             f"with ({path} is missing; an older terl wrote the CSV, or the record was deleted): "
             "write to another CSV, or delete this one to evaluate again"
         )
-    try:
-        record = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path} is not a robustness settings record: {err}") from err
-    if not isinstance(record, dict) or record.get("version") != 1:
-        raise ValueError(f"{path} is not a robustness settings record (version 1)")
-    return record
+    return read_versioned_json(path, "robustness settings record")
 
 
 def _check_settings(csv_path: Path, recorded: Mapping[str, Any], now: Mapping[str, Any]) -> None:

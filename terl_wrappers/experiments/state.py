@@ -31,7 +31,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from terl_wrappers.io import atomic_write_text
+from terl_wrappers.io import atomic_write_text, read_versioned_json
 
 STATUSES: tuple[str, ...] = ("pending", "running", "done", "failed")
 SECTIONS: tuple[str, ...] = ("runs", "evaluations")
@@ -115,12 +115,7 @@ class SweepState:
         """
         path = Path(path)
         if path.is_file():
-            try:
-                data = json.loads(path.read_text())
-            except json.JSONDecodeError as err:
-                raise ValueError(f"{path} is not a sweep state file: {err}") from err
-            if not isinstance(data, dict) or data.get("version") != 1:
-                raise ValueError(f"{path} is not a sweep state file (version 1)")
+            data = read_versioned_json(path, "sweep state file")
             if sweep is not None and data.get("sweep") != sweep:
                 raise ValueError(
                     f"{path} belongs to sweep {data.get('sweep')!r}, not {sweep!r}: give the "
