@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SCRIPT = REPO / "benchmarks" / "bench_wrapper_overhead.py"
+BENCHMARKS = REPO / "benchmarks"
+SCRIPT = BENCHMARKS / "bench_wrapper_overhead.py"
 TINY = ["--env-id", "Pendulum-v1", "--steps", "200", "--learning-starts", "100"]
 TINY += ["--heldout", "50", "--torch-threads", "1"]
 ROWS = [

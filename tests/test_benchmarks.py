@@ -29,6 +29,16 @@ def run(*command: str, cwd: Path | None = None, timeout: int = 300) -> str:
     return done.stdout
 
 
+def test_every_benchmark_is_run_by_a_test():
+    """A benchmark added without a test would break unseen: each script under benchmarks/ must be
+    run (``BENCHMARKS / "name"``) by this file, test_bench_sac_speed.py or
+    test_bench_wrapper_overhead.py."""
+    tests = "".join(path.read_text() for path in Path(__file__).parent.glob("test_bench*.py"))
+    scripts = sorted(p.name for p in BENCHMARKS.iterdir() if p.suffix in (".py", ".sh"))
+    assert len(scripts) >= 10
+    assert [name for name in scripts if f'BENCHMARKS / "{name}"' not in tests] == []
+
+
 def test_bench_startup_times_its_commands():
     out = run(sys.executable, str(BENCHMARKS / "bench_startup.py"), "--repeats", "1")
     assert "|" in out and "terl" in out

@@ -1,7 +1,11 @@
 from __future__ import annotations
 
 import math
+import os
 import re
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -19,6 +23,7 @@ from terl_wrappers.rl import (
     save_policy,
     soft_update,
 )
+from terl_wrappers.rl.torch_setup import cores_busy_at_normal_priority, warn_if_cores_are_busy
 from terl_wrappers.spaces import ActionNormalizer
 
 
@@ -493,3 +498,25 @@ def test_resume_conflicts_list_what_would_change_the_run_and_allow_the_rest():
     assert given.resume_conflicts(stored) == ["--batch-size 256 -> 128", "--hidden-dim 256 -> 1024"]
     del stored["hidden_dim"]  # a field the checkpoint's version did not have is not compared
     assert given.resume_conflicts(stored) == ["--batch-size 256 -> 128"]
+
+
+def test_busy_cores_are_seen_and_many_threads_beside_them_are_warned_of():
+    """A normal-priority spinner shows in the busy cores that ``setup_torch`` checks when torch
+    gets more than one thread; one thread is never warned of (it waits on no other)."""
+    spinner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.3)
+        busy = cores_busy_at_normal_priority(window=0.5)
+    finally:
+        spinner.kill()
+        spinner.wait()
+    if busy is None:
+        pytest.skip("no /proc/stat here")
+    assert busy > 0.3  # the spinner's share of a core, beside whatever else runs
+    cores = os.cpu_count() or 1
+    if cores < 2:
+        pytest.skip("one core: torch's default is one thread")
+    with pytest.warns(UserWarning, match="--torch-threads 1"):
+        assert warn_if_cores_are_busy(cores, busy=1.0)
+    assert not warn_if_cores_are_busy(cores, busy=0.0)
+    assert not warn_if_cores_are_busy(1, busy=float(cores))

@@ -408,6 +408,7 @@ def test_the_run_folder_refuses_a_run_name_that_leaves_the_output_dir(tmp_path):
         ("sac", {"gamma": math.nan}, "--gamma"),
         ("sac", {"gamma": math.inf}, "--gamma"),
         ("sac", {"seed": -1}, "--seed"),
+        ("sac", {"torch_threads": -1}, "--torch-threads"),
         ("sac", {"init_temperature": 0.0}, "--init-temperature"),
         ("sac", {"init_temperature": -0.1}, "--init-temperature"),
         ("sac_rpc", {"kl_budget": math.nan}, "--kl-budget"),
@@ -424,7 +425,7 @@ def test_settings_that_cannot_work_are_refused_before_the_run_starts(
 ):
     script = load_script(name)
     with pytest.raises(ValueError, match=flag):
-        script.main(script.Args(**tiny_args(tmp_path), **override))
+        script.main(script.Args(**{**tiny_args(tmp_path), **override}))
     assert not any(tmp_path.iterdir())  # no run folder: nothing was started
 
 

@@ -90,8 +90,10 @@ class SACArgs:
     """the run's folder in output_dir (one name, no '/'); default: <task>__<script>__seed<seed>"""
     device: str = "cpu"
     """torch device: cpu, cuda, cuda:1, ... (auto picks cuda when available)"""
-    torch_threads: int = 0
-    """torch CPU threads; 0 keeps torch's default"""
+    torch_threads: int = 1
+    """torch CPU threads; 0 keeps torch's default (one per core). One by default: a seeded run then
+    learns the same on every machine (the thread count changes the order of torch's sums), and
+    it does not stall when other work takes a core (benchmarks/results/threads.md)"""
     log_every: int = 1_000
     """write losses and SPS to TensorBoard every this many steps"""
     progress: bool = True
@@ -168,6 +170,10 @@ class SACArgs:
             raise ValueError("--learning-starts must be at least --batch-size")
         if not 0 < self.tau <= 1:
             raise ValueError("--tau must be in (0, 1]")
+        if self.torch_threads < 0:
+            raise ValueError(
+                f"--torch-threads must be >= 0 (0: torch's default), got {self.torch_threads}"
+            )
         if self.max_episode_steps is not None and self.max_episode_steps < 1:
             raise ValueError("--max-episode-steps must be positive")
         check_run_name(self.run_name)
