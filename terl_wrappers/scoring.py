@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 import os
 import warnings
+from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import replace
 from enum import StrEnum
@@ -334,7 +335,7 @@ def warn_if_normalized(env: Any, extra: tuple[type, ...] = ()) -> None:
 
 
 # ---------------------------------------------------------------------------------- scorers
-class Scorer:
+class Scorer(ABC):
     """The model, its trainer and the conversions of observations and actions that
     :class:`StepScorer` and :class:`BatchScorer` share.
 
@@ -374,9 +375,9 @@ class Scorer:
         )
         self.frozen = False
 
+    @abstractmethod
     def invalidate_latents(self) -> None:
         """Forget the cached latents ``z`` (after the weights changed outside a step)."""
-        raise NotImplementedError
 
 
 class StepScorer(Scorer):
