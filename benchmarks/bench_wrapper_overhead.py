@@ -19,6 +19,7 @@ in seconds: ``--env-id Pendulum-v1 --steps 200 --learning-starts 100 --heldout 5
 from __future__ import annotations
 
 import argparse
+import copy
 import importlib
 import io
 import platform
@@ -34,7 +35,7 @@ import numpy as np
 import torch
 
 from terl_wrappers import TrajectoryEntropyWrapper, make_env
-from terl_wrappers.spaces import ActionNormalizer
+from terl_wrappers.spaces import ActionNormalizer, ObservationFlattener
 
 REPO = Path(__file__).resolve().parents[1]
 BLOCK = 100  # steps per block of the training measurement
@@ -87,15 +88,16 @@ def heldout_nll(wrapper, transitions) -> float:
 
 
 def step(env, action):
-    """One step, resetting at the end of an episode; the step's info."""
-    _, _, terminated, truncated, info = env.step(action)
-    if terminated or truncated:
-        env.reset()
-    return info
+    """One step, resetting at the end of an episode: the step's observation and info, and the
+    reset's observation (``None`` while the episode goes on)."""
+    obs, _, terminated, truncated, info = env.step(action)
+    first = env.reset()[0] if terminated or truncated else None
+    return obs, info, first
 
 
 def measure_frozen(env_id: str, classes: list[type], steps: int, rng: np.random.Generator):
-    """Per-step times of the bare env and of each frozen wrapper, and each wrapper's log q."""
+    """Per-step times of the bare env and of each frozen wrapper, each wrapper's log q, and
+    the reference log q of the last wrapper's transitions in float64 (:func:`float64_log_q`)."""
     bare = make_env(env_id, record_statistics=False)
     scale = ActionNormalizer(bare.action_space)
     envs = [bare]
@@ -103,19 +105,39 @@ def measure_frozen(env_id: str, classes: list[type], steps: int, rng: np.random.
         wrapper = cls(make_env(env_id, record_statistics=False), seed=0)
         wrapper.freeze()
         envs.append(wrapper)
-    for env in envs:
-        env.reset(seed=0)
+    flatten = ObservationFlattener(bare.observation_space)
+    first = [env.reset(seed=0)[0] for env in envs][-1]
+    # The last wrapper's transitions, which the wrappers all see (seeded alike, same actions).
+    transitions, flat, prev = [], flatten(first), np.zeros(scale.dim)
     times = [[] for _ in envs]
     log_q = [[] for _ in classes]
     for i in range(steps):
         action = scale.to_env(rng.uniform(-1, 1, scale.dim))
         for k in np.roll(np.arange(len(envs)), i):  # no env always right after the same one
             start = time.perf_counter()
-            info = step(envs[k], action)
+            obs, info, first = step(envs[k], action)
             times[k].append(time.perf_counter() - start)
             if k > 0:
                 log_q[k - 1].append(info["terl_log_q"])
-    return [np.median(t) * 1e6 for t in times], [np.array(q) for q in log_q]
+            if k == len(envs) - 1:
+                next_obs, next_first = obs, first
+        normalized = scale(action)
+        transitions.append((flat, normalized, flatten(next_obs), prev))
+        flat, prev = flatten(next_obs), normalized
+        if next_first is not None:
+            flat, prev = flatten(next_first), np.zeros(scale.dim)
+    reference = float64_log_q(envs[-1].model, transitions)
+    return [np.median(t) * 1e6 for t in times], [np.array(q) for q in log_q], reference
+
+
+def float64_log_q(model, transitions) -> np.ndarray:
+    """``log q`` of the transitions by a float64 copy of ``model``: the value that float32
+    arithmetic approximates."""
+    exact = copy.deepcopy(model).double()
+    columns = zip(*transitions, strict=True)
+    batch = (torch.as_tensor(np.stack(c), dtype=torch.float64) for c in columns)
+    with torch.no_grad():
+        return exact.log_prob(*batch).numpy()
 
 
 def measure_training(env_id, classes, steps, learning_starts, heldout, rng):
@@ -178,7 +200,7 @@ def main(argv: list[str] | None = None) -> None:
         if args.baseline is not None:
             baseline, commit = load_baseline(args.baseline, Path(folder))
             classes, columns = [baseline, *classes], [f"baseline {commit[:10]}", *columns]
-        bare_us, log_q = measure_frozen(args.env_id, classes, args.steps, rng)
+        bare_us, log_q, reference = measure_frozen(args.env_id, classes, args.steps, rng)
         heldout = collect(make_env(args.env_id, record_statistics=False), args.heldout, rng)
         trained = measure_training(
             args.env_id, classes, args.steps, args.learning_starts, heldout, rng
@@ -198,16 +220,19 @@ def main(argv: list[str] | None = None) -> None:
     row("bare env step, median", [f"{bare:.1f} us"] * len(columns))
     row("frozen wrapper step, median", [f"{t:.1f} us" for t in frozen])
     row("inference overhead, median", [f"{t - bare:.1f} us/step" for t in frozen], "<= 60 us")
+    # Relative to max(|log q|, 1 nat): near zero a relative error says nothing.
+    errors = [np.abs(q - reference) / np.maximum(np.abs(reference), 1.0) for q in log_q]
+    row(
+        "frozen log q vs float64, max error",
+        [f"{e[np.isfinite(e)].max(initial=0):.1e} of max(abs(log q), 1)" for e in errors],
+    )
     if args.baseline is not None:
         old, new = log_q
         both = np.isfinite(old) & np.isfinite(new)
-        rel = np.abs(new - old)[both] / np.maximum(np.abs(old[both]), 1e-30)
+        rel = np.abs(new - old)[both] / np.maximum(np.abs(old[both]), 1.0)
         same = int(np.sum(old[both] == new[both]))
-        row(
-            "frozen log q, this tree vs baseline",
-            ["", f"{same}/{both.sum()} steps identical, max rel diff {rel.max(initial=0):.1e}"],
-            "<= 1e-6",
-        )
+        diff = f"max diff {rel.max(initial=0):.1e} of max(abs(log q), 1)"
+        row("frozen log q, this tree vs baseline", ["", f"{same}/{both.sum()} identical, {diff}"])
     ms = [f"{t:.3f} ms/step" for t in trained["ms"]]
     row("inference + amortized training, mean", ms, "<= 1.5 ms")
     steps = trained["steps"]

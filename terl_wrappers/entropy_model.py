@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from terl_wrappers import step_kernels
 from terl_wrappers.layers import (
     HALF_LOG_2PI,
     gaussian_log_prob,
@@ -195,12 +196,23 @@ class NumpyEntropyModel:
     parameters, so optimizer steps show up without copying; for other devices call
     :meth:`refresh` after each update.
 
-    The single-step methods (:meth:`encode`, :meth:`log_prob`) allocate little more than their
-    result: every layer writes into a buffer allocated once (in :meth:`refresh`), bias and ReLU
-    are applied in place, and everything stays in the weights' dtype (float32). The latents
-    and ``log q`` are bit for bit those of ``weight @ x + bias`` and the Gaussian density in
-    float32 operations. The buffers make an instance unsafe to share between threads (a deep copy
-    has its own).
+    The single-step methods (:meth:`encode`, :meth:`log_prob`) are one compiled call each
+    (:mod:`terl_wrappers.step_kernels`) into buffers allocated once (in :meth:`refresh`), in the
+    weights' dtype (float32). The latents are those of ``ReLU(weight @ x + bias)`` in NumPy; ``log
+    q`` matches the Gaussian density in float32 NumPy operations to its last bits (``tanh`` and
+    ``exp`` round differently). The buffers make an instance unsafe to share between threads (a
+    deep copy has its own).
+
+    Example:
+        >>> import numpy as np
+        >>> from terl_wrappers import EntropyModelConfig, TrajectoryEntropyModel
+        >>> fast = NumpyEntropyModel(TrajectoryEntropyModel(EntropyModelConfig(3, 2)))
+        >>> z = fast.encode(np.zeros(3, np.float32))
+        >>> z.shape, z.dtype
+        ((30,), dtype('float32'))
+        >>> a = np.zeros(2, np.float32)
+        >>> isinstance(fast.log_prob(z, a, z, a), float)
+        True
     """
 
     def __init__(self, model: TrajectoryEntropyModel) -> None:
@@ -229,52 +241,48 @@ class NumpyEntropyModel:
         """
         self._encoder = linear_layers(self._model.encoder)
         self._predictor = linear_layers(self._model.predictor)
-        self._encoder_hidden = _hidden_buffers(self._encoder)
-        self._predictor_hidden = _hidden_buffers(self._predictor)
         c = self._config
-        dtype = self._predictor[-1][0].dtype
-        self._dtype = self._encoder[0][0].dtype
-        self._predictor_input = np.empty(self._predictor[0][0].shape[1], dtype)
-        self._predictor_out = np.empty(self._predictor[-1][0].shape[0], dtype)
+        dtype = self._dtype = self._encoder[0][0].dtype
+        self._encoder_weights, self._encoder_biases = _weights_and_biases(self._encoder)
+        self._predictor_weights, self._predictor_biases = _weights_and_biases(self._predictor)
+        # One buffer per hidden layer, shared by the two networks (they run one after the other).
+        self._hidden = tuple(np.empty(c.hidden_dim, dtype) for _ in range(c.num_layers - 1))
         a = c.action_dim
-        self._mean, self._raw_log_std = self._predictor_out[:a], self._predictor_out[a:]
-        self._neg_log_std, self._scaled = np.empty(a, dtype), np.empty(a, dtype)
-        # squash_log_std's constants, negated, rounded to float32 as its float32 ops round them;
-        # as arrays, since NumPy takes a scalar operand at twice the cost of an array.
+        self._scratch = np.empty(2 * c.latent_dim + 5 * a, dtype)
+        # squash_log_std's constants, negated, rounded to the weights' dtype as its ops round them.
         half_range = 0.5 * (c.log_std_max - c.log_std_min)
-        self._neg_half_range = np.full(a, -half_range, dtype)
-        self._neg_mid_log_std = np.full(a, -(c.log_std_min + half_range), dtype)
-        self._log_norm = dtype.type(a * HALF_LOG_2PI)
+        neg_mid = -(c.log_std_min + half_range)
+        constants = [*[-half_range] * a, *[neg_mid] * a, -0.5, a * HALF_LOG_2PI]
+        self._density_constants = np.array(constants, dtype)
 
     def encode(self, obs: np.ndarray) -> np.ndarray:
-        """``z = e(s)`` of one flat float32 observation, as a new array (another dtype is cast)."""
-        h = _hidden_forward(self._encoder_hidden, np.asarray(obs, self._dtype))
-        weight, bias = self._encoder[-1]
-        z = np.dot(weight, h)
-        return np.add(z, bias, out=z)
+        """``z = e(s)`` of one flat observation, as a new array (another dtype is cast)."""
+        return step_kernels.encode(
+            self._encoder_weights,
+            self._encoder_biases,
+            self._hidden,
+            np.asarray(obs, self._dtype),
+            np.empty(self._config.latent_dim, self._dtype),
+        )
 
     def log_prob(
         self, z: np.ndarray, action: np.ndarray, next_z: np.ndarray, prev_action: np.ndarray
     ) -> float:
         """``log q(a_t | z_t, z_{t+1}, a_{t-1})`` in nats for one step."""
-        inputs = np.concatenate((z, next_z, prev_action), out=self._predictor_input)
-        weight, bias = self._predictor[-1]
-        h = _hidden_forward(self._predictor_hidden, inputs)
-        out = np.dot(weight, h, out=self._predictor_out)
-        np.add(out, bias, out=out)
-        # -log_std of squash_log_std, (low + half_range) + half_range * tanh(raw), negated
-        # exactly: -(low + half_range) + -half_range * tanh(raw), bit for bit.
-        neg_log_std = np.tanh(self._raw_log_std, out=self._neg_log_std)
-        np.multiply(neg_log_std, self._neg_half_range, out=neg_log_std)
-        np.add(neg_log_std, self._neg_mid_log_std, out=neg_log_std)
-        # (action - mean) * exp(-log_std)
-        inv_std = np.exp(neg_log_std, out=self._scaled)
-        scaled = np.multiply(np.subtract(action, self._mean), inv_std, out=inv_std)
-        # -0.5 * scaled.dot(scaled) - log_std.sum() - a * HALF_LOG_2PI in float32 scalars. The
-        # sum stays np.sum's (a dot product with ones would cost half, but adds in another order
-        # and so moves the last bits, by more than 1e-6 of log q where log q is near zero).
-        sum_neg_log_std = np.add.reduce(neg_log_std, 0)
-        return float(-0.5 * scaled.dot(scaled) + sum_neg_log_std - self._log_norm)
+        dtype = self._dtype
+        return float(
+            step_kernels.log_prob(
+                self._predictor_weights,
+                self._predictor_biases,
+                self._hidden,
+                self._scratch,
+                self._density_constants,
+                np.asarray(z, dtype),
+                np.asarray(action, dtype),
+                np.asarray(next_z, dtype),
+                np.asarray(prev_action, dtype),
+            )
+        )
 
     def encode_batch(self, obs: np.ndarray) -> np.ndarray:
         """``z = e(s)`` of a batch of flat float32 observations ``(B, obs_dim)``, one pass.
@@ -311,31 +319,11 @@ class NumpyEntropyModel:
         return log_prob.astype(np.float64) - a * HALF_LOG_2PI
 
 
-_Hidden = list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
-
-
-def _hidden_buffers(layers: Sequence[tuple[np.ndarray, np.ndarray]]) -> _Hidden:
-    """``(weight, bias, output buffer, zeros)`` of each hidden layer (all but the last)."""
-    hidden = []
-    for weight, bias in layers[:-1]:
-        dtype = np.result_type(weight, bias)
-        out = np.empty(weight.shape[0], dtype)
-        hidden.append((weight, bias, out, np.zeros_like(out)))
-    return hidden
-
-
-def _hidden_forward(hidden: _Hidden, x: np.ndarray) -> np.ndarray:
-    """One vector through ReLU layers, in place in their buffers; returns the last buffer.
-
-    ``ReLU(weight @ x + bias)`` as :func:`~terl_wrappers.layers.mlp_forward_numpy` computes it,
-    without allocating. ReLU takes the maximum with an array of zeros of the layer's size: with
-    the Python ``0.0`` (or a broadcast zero) NumPy's call costs twice as much.
-    """
-    for weight, bias, out, zero in hidden:
-        np.dot(weight, x, out=out)
-        np.add(out, bias, out=out)
-        x = np.maximum(out, zero, out=out)
-    return x
+def _weights_and_biases(
+    layers: Sequence[tuple[np.ndarray, np.ndarray]],
+) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
+    """The weights and the biases of one network's layers, as the kernels take them."""
+    return tuple(weight for weight, _ in layers), tuple(bias for _, bias in layers)
 
 
 @torch.no_grad()

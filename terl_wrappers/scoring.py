@@ -40,6 +40,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from terl_wrappers import step_kernels
 from terl_wrappers.entropy_model import LOG_2, TrajectoryEntropyModel
 from terl_wrappers.online_trainer import OnlineEntropyTrainer, TerlConfig
 from terl_wrappers.spaces import ActionNormalizer, ObservationFlattener
@@ -257,14 +258,9 @@ def check_action_shape(action: Any, space: gym.spaces.Box) -> None:
 
 
 def all_finite(x: np.ndarray) -> bool:
-    """``bool(np.isfinite(x).all())`` for a float array; for a small one at a third of its cost.
-
-    A finite sum of the entries as Python floats proves every entry finite (a NaN or an infinity
-    makes the sum NaN or infinite). Float32 entries cannot overflow that sum; where it is not
-    finite for another reason (float64 entries near their range) the entries are tested one by one.
-    """
-    if x.ndim == 1 and x.size <= 256:  # beyond a few hundred, tolist costs more than the ufuncs
-        return math.isfinite(sum(x.tolist())) or bool(np.isfinite(x).all())
+    """``bool(np.isfinite(x).all())``; one compiled loop for a 1-D float array."""
+    if x.ndim == 1 and (x.dtype == np.float32 or x.dtype == np.float64):
+        return step_kernels.all_finite(x)
     return bool(np.isfinite(x).all())
 
 

@@ -19,6 +19,7 @@ ROWS = [
     "bare env step, median",
     "frozen wrapper step, median",
     "inference overhead, median",
+    "frozen log q vs float64, max error",
     "inference + amortized training, mean",
     "updates during the training measurement",
     "held-out NLL before -> after 300 steps",
@@ -50,7 +51,9 @@ def test_table_has_a_column_for_this_tree():
     assert [row[0] for row in rows] == ROWS
     assert all(len(row) == 3 for row in rows)
     assert rows[1][1].endswith(" us") and rows[2][2] == "<= 60 us"
-    assert rows[4][1] == "25 over 200 steps"  # train_every 8 from step 100, 200 steps on
+    error = re.fullmatch(r"(\S+) of max\(abs\(log q\), 1\)", rows[3][1])
+    assert error and float(error[1]) < 1e-5  # float32 arithmetic, not a wrong formula
+    assert rows[5][1] == "25 over 200 steps"  # train_every 8 from step 100, 200 steps on
 
 
 @pytest.mark.skipif(
@@ -62,7 +65,8 @@ def test_baseline_commit_is_measured_beside_this_tree():
     assert header[2:] == ["this tree", "target"]
     assert separator == ["---"] * 4
     names = [row[0] for row in rows]
-    assert names == [*ROWS[:3], "frozen log q, this tree vs baseline", *ROWS[3:]]
+    assert names == [*ROWS[:4], "frozen log q, this tree vs baseline", *ROWS[4:]]
     assert all(len(row) == 4 for row in rows)
-    assert rows[3][1] == "" and rows[3][3] == "<= 1e-6"
-    assert re.fullmatch(r"\d+/200 steps identical, max rel diff \S+", rows[3][2]), rows[3][2]
+    assert rows[4][1] == "" and rows[4][3] == ""
+    pattern = r"\d+/200 identical, max diff \S+ of max\(abs\(log q\), 1\)"
+    assert re.fullmatch(pattern, rows[4][2]), rows[4][2]

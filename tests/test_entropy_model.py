@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -155,10 +156,11 @@ def test_trajectory_log_q_scores_every_step_with_a_next_state_one_step_episodes_
         trajectory_log_q(model, states, actions, [7, -1])
 
 
-def test_numpy_single_step_is_bit_for_bit_the_plain_numpy_forward():
-    # The buffered encode/log_prob against the allocating forward they replaced (weight @ x +
-    # bias, squash_log_std and the Gaussian in float32 operations): the same bits, and each
-    # latent a new array that later calls do not overwrite.
+def test_numpy_single_step_matches_the_plain_numpy_forward_and_float64():
+    # The compiled encode/log_prob against the allocating NumPy forward (weight @ x + bias,
+    # squash_log_std and the Gaussian in float32 operations) and against the model in float64:
+    # latents to float32 rounding, log q no further from float64 than NumPy's float32 is (tanh
+    # and exp round differently), and each latent a new array that later calls leave alone.
     from terl_wrappers.layers import HALF_LOG_2PI, mlp_forward_numpy, squash_log_std
 
     model = make_model(obs_dim=17, action_dim=6)
@@ -166,9 +168,10 @@ def test_numpy_single_step_is_bit_for_bit_the_plain_numpy_forward():
         for p in model.parameters():
             p.add_(torch.randn_like(p) * 0.05)  # nonzero biases
     fast = NumpyEntropyModel(model)
+    exact = copy.deepcopy(model).double()
     config = model.config
 
-    def reference(obs, action, next_obs, prev):
+    def plain_numpy(obs, action, next_obs, prev):
         z = mlp_forward_numpy(fast._encoder, obs)
         next_z = mlp_forward_numpy(fast._encoder, next_obs)
         out = mlp_forward_numpy(fast._predictor, np.concatenate((z, next_z, prev)))
@@ -177,15 +180,28 @@ def test_numpy_single_step_is_bit_for_bit_the_plain_numpy_forward():
         scaled = (action - mean) * np.exp(-log_std)
         return z, float(-0.5 * scaled.dot(scaled) - log_std.sum() - 6 * HALF_LOG_2PI)
 
+    def float64(*step):
+        with torch.no_grad():
+            return exact.log_prob(*(torch.as_tensor(x, dtype=torch.float64)[None] for x in step))
+
     rng = np.random.default_rng(0)
+    worst_numpy = worst_compiled = 0.0
     for i in range(300):
         scale = 10.0 ** rng.uniform(-2, 2)
         obs, next_obs = (rng.normal(size=(2, 17)) * scale).astype(np.float32)
         action, prev = rng.uniform(-1, 1, (2, 6)).astype(np.float32)
-        z_ref, log_q_ref = reference(obs, action, next_obs, prev if i % 3 else prev * 0)
+        prev = prev if i % 3 else prev * 0
+        z_numpy, log_q_numpy = plain_numpy(obs, action, next_obs, prev)
         z, next_z = fast.encode(obs), fast.encode(next_obs)
-        assert z.dtype == np.float32 and z.tobytes() == z_ref.tobytes()
-        assert fast.log_prob(z, action, next_z, prev if i % 3 else prev * 0) == log_q_ref
+        assert z.dtype == np.float32
+        np.testing.assert_allclose(z, z_numpy, rtol=1e-6, atol=1e-6)
+        log_q = fast.log_prob(z, action, next_z, prev)
+        reference = float64(obs, action, next_obs, prev).item()
+        size = max(abs(reference), 1.0)
+        worst_numpy = max(worst_numpy, abs(log_q_numpy - reference) / size)
+        worst_compiled = max(worst_compiled, abs(log_q - reference) / size)
+    assert worst_numpy < 1e-5
+    assert worst_compiled < 2 * worst_numpy
     first = fast.encode(np.zeros(17, np.float32))
     kept = first.copy()
     fast.encode(np.ones(17, np.float32))
