@@ -261,7 +261,7 @@ class NumpyEntropyModel:
             self._encoder_weights,
             self._encoder_biases,
             self._hidden,
-            np.asarray(obs, self._dtype),
+            np.ascontiguousarray(obs, self._dtype),  # np.dot's BLAS path needs contiguity
             np.empty(self._config.latent_dim, self._dtype),
         )
 
