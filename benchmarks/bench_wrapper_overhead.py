@@ -3,6 +3,8 @@
 Measures, on one task (default dm_control/cheetah-run-v0) with default wrapper settings:
   * inference overhead: frozen wrapper vs bare env, the two stepped in alternation with the same
     random actions; median per-step time of each, overhead = difference of the medians;
+  * the frozen wrappers' float32 ``log q`` against the same model in float64, on the same
+    transitions (largest error, as a fraction of ``max(|log q|, 1 nat)``);
   * inference + amortized online training: unfrozen wrapper past ``learning_starts``, mean
     per-step time minus the bare env's mean;
   * that the defaults learn: the predictor's NLL on held-out transitions before and after.
