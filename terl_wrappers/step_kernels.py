@@ -28,7 +28,7 @@ _PAIRWISE_BLOCK = 128
 
 
 @njit(cache=True)
-def _block_sum(a, start, n):  # pragma: no cover - compiled
+def _block_sum(a, start, n):
     # 1 <= n <= _PAIRWISE_BLOCK. NumPy starts a short sum from 0.0; starting from the first
     # entry differs only in the sign of an all-zero sum.
     if n < _UNROLL:
@@ -59,7 +59,7 @@ def _block_sum(a, start, n):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _pairwise_sum(a, start, n):  # pragma: no cover - compiled
+def _pairwise_sum(a, start, n):
     # NumPy halves a long sum (each half a multiple of 8 long) until the blocks are short. The
     # halving runs on explicit stacks, since Numba's on-disk cache mishandles recursion
     # (numba/numba#6713: a segfault when the cached function is loaded).
@@ -92,13 +92,13 @@ def _pairwise_sum(a, start, n):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def reduce_sum(a):  # pragma: no cover - compiled
+def reduce_sum(a):
     """``numpy.add.reduce(a)`` of a non-empty 1-D array, in its pairwise order."""
     return _pairwise_sum(a, 0, a.shape[0])
 
 
 @njit(cache=True)
-def _relu_mlp_into(weights, biases, hidden, x, out):  # pragma: no cover - compiled
+def _relu_mlp_into(weights, biases, hidden, x, out):
     # ReLU keeps NaN (as np.maximum does): a NaN is not below zero.
     for layer in range(len(weights) - 1):
         y = np.dot(weights[layer], x)
@@ -114,7 +114,7 @@ def _relu_mlp_into(weights, biases, hidden, x, out):  # pragma: no cover - compi
 
 
 @njit(cache=True)
-def encode(weights, biases, hidden, obs, out):  # pragma: no cover - compiled
+def encode(weights, biases, hidden, obs, out):
     """``z = e(s)`` of one observation into ``out``; ``hidden`` holds a buffer per hidden layer."""
     # Compiled loops do not check bounds: a wrong size must stop here, not read past an array.
     if obs.shape[0] != weights[0].shape[1] or out.shape[0] != weights[-1].shape[0]:
@@ -124,9 +124,7 @@ def encode(weights, biases, hidden, obs, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def log_prob(
-    weights, biases, hidden, scratch, constants, z, action, next_z, prev_action
-):  # pragma: no cover - compiled
+def log_prob(weights, biases, hidden, scratch, constants, z, action, next_z, prev_action):
     """``log q(a_t | z_t, z_{t+1}, a_{t-1})`` of one step, in the weights' dtype, in nats.
 
     ``scratch`` holds the predictor's input and output and the density's two intermediates
@@ -162,7 +160,7 @@ def log_prob(
 
 
 @njit(cache=True)
-def all_finite(x):  # pragma: no cover - compiled
+def all_finite(x):
     """Whether every entry of a 1-D array is finite."""
     for v in x:
         if not np.isfinite(v):
@@ -171,7 +169,7 @@ def all_finite(x):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def normalize(action, center, inv_half_range, out):  # pragma: no cover - compiled
+def normalize(action, center, inv_half_range, out):
     """``clip((float32(action) - center) * inv_half_range, -1, 1)`` into ``out``, NaN kept.
 
     The float32 operations of ``ActionNormalizer`` in their order; the clip is
