@@ -123,9 +123,9 @@ def measure_frozen(env_id: str, classes: list[type], steps: int, rng: np.random.
                 log_q[k - 1].append(info["terl_log_q"])
             if k == len(envs) - 1:
                 next_obs, next_first = obs, first
-        normalized = scale(action)
-        transitions.append((flat, normalized, flatten(next_obs), prev))
-        flat, prev = flatten(next_obs), normalized
+        normalized, next_flat = scale(action), flatten(next_obs)
+        transitions.append((flat, normalized, next_flat, prev))
+        flat, prev = next_flat, normalized
         if next_first is not None:
             flat, prev = flatten(next_first), np.zeros(scale.dim)
     reference = float64_log_q(envs[-1].model, transitions)
