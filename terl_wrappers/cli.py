@@ -170,6 +170,13 @@ def _add_evaluate(sub: argparse._SubParsersAction, arguments: bool) -> None:
         default=1,
         help="torch CPU threads (default: 1, fastest for one observation at a time)",
     )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="worker processes evaluating blocks at once (default: 1; the rows are the same "
+        "for any number)",
+    )
     p.set_defaults(handler=_evaluate)
 
 
@@ -246,20 +253,29 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     grids = _evaluation_grid(args)
     skipped = _SkippedRuns("evaluate")
-    path = evaluate_robustness(
-        args.runs,
-        grids,
-        episodes=args.episodes,
-        output=args.output,
-        seed=args.seed,
-        max_episode_steps=args.max_episode_steps,
-        env_id=args.env_id,
-        baseline=not args.no_baseline,
-        deterministic=not args.stochastic,
-        progress=not args.no_progress,
-        threads=args.torch_threads,
-        on_bad_run=skipped,
-    )
+    try:
+        path = evaluate_robustness(
+            args.runs,
+            grids,
+            episodes=args.episodes,
+            output=args.output,
+            seed=args.seed,
+            max_episode_steps=args.max_episode_steps,
+            env_id=args.env_id,
+            baseline=not args.no_baseline,
+            deterministic=not args.stochastic,
+            progress=not args.no_progress,
+            threads=args.torch_threads,
+            on_bad_run=skipped,
+            jobs=args.jobs,
+        )
+    except KeyboardInterrupt:
+        print(
+            f"terl evaluate: interrupted; the finished blocks are in {args.output}: run the "
+            "same command again to evaluate the rest",
+            file=sys.stderr,
+        )
+        return 130
     rows = read_results(path)
     print(f"{path}: {_count(rows)}")
     return skipped.exit_status()

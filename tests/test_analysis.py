@@ -14,6 +14,7 @@ import pytest
 import torch
 from torch.utils.tensorboard import SummaryWriter
 
+from terl_wrappers import cli
 from terl_wrappers.analysis import comparison, compression, plots, robustness, tables
 from terl_wrappers.analysis.compression import CompressionResult
 from terl_wrappers.analysis.predictability import RunBits
@@ -746,6 +747,46 @@ def test_evaluate_robustness_evaluates_a_run_trained_again(tmp_path):
         tmp_path / "runs", {"mass": [0.5]}, **{**kwargs, "output": fresh}
     )
     assert new == robustness.read_results(fresh) and new != old
+
+
+def test_evaluating_in_parallel_gives_the_serial_rows_and_resumes(tmp_path, capsys):
+    for seed in (1, 2):
+        _save_tiny_policy(tmp_path / "runs" / f"cheetah-run__sac__seed{seed}", seed=seed)
+    grid = {"mass": [0.5, 1.5], "action_noise": [0.2], "obs_noise": [0.05]}
+    kwargs = {"episodes": 2, "max_episode_steps": 10, "progress": False}
+    serial = tmp_path / "serial.csv"
+    robustness.evaluate_robustness(tmp_path / "runs", grid, output=serial, **kwargs)
+    # Half done before (the mass blocks), the rest by two worker processes through the CLI.
+    parallel = tmp_path / "parallel.csv"
+    robustness.evaluate_robustness(
+        tmp_path / "runs", {"mass": [0.5, 1.5]}, output=parallel, **kwargs
+    )
+    flags = ["--max-episode-steps", "10", "--episodes", "2", "--no-progress", "-o", str(parallel)]
+    levels = ["--mass-scales", "0.5", "1.5", "--action-sigmas", "0.2", "--obs-sigmas", "0.05"]
+    assert cli.main(["evaluate", str(tmp_path / "runs"), *flags, *levels, "--jobs", "2"]) == 0
+    assert "20 episodes of 2 runs" in capsys.readouterr().out
+
+    def by_block(path):
+        rows = robustness.read_results(path)
+        return sorted(rows, key=lambda r: (r.run, r.perturbation, r.level, r.episode))
+
+    assert len(by_block(serial)) == 2 * 5 * 2
+    assert by_block(parallel) == by_block(serial)
+    with pytest.raises(ValueError, match="jobs must be a positive int, got 0"):
+        robustness.evaluate_robustness(tmp_path / "runs", grid, output=serial, jobs=0, **kwargs)
+
+
+def test_an_interrupted_evaluation_says_how_to_go_on(tmp_path, monkeypatch, capsys):
+    _save_tiny_policy(tmp_path / "runs" / "cheetah-run__sac__seed1")
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(robustness, "evaluate_robustness", interrupted)
+    out = tmp_path / "robustness.csv"
+    assert cli.main(["evaluate", str(tmp_path / "runs"), "-o", str(out)]) == 130
+    said = capsys.readouterr().err
+    assert f"interrupted; the finished blocks are in {out}: run the same command again" in said
 
 
 def test_evaluate_robustness_skips_a_run_whose_policy_cannot_be_read(tmp_path):

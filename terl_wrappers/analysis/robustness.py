@@ -21,10 +21,11 @@ random wrappers (noises, pushes, drops, sticks) are seeded by that reset seed, s
 is reproducible on its own.
 
 Resuming: each finished (run, perturbation, level) block is appended to the CSV in one write,
-flushed and synced to disk; an interrupted evaluation loses at most the block it was running. A
-rerun with the same output reads the CSV, drops a torn last line, skips every block it asks for
-that already has its episodes, evaluates again a block with fewer episodes than asked for (e.g.
-``episodes`` raised from 5 to 30), and leaves blocks it does not ask for alone.
+flushed and synced to disk; an interrupted evaluation loses at most the blocks it was running
+(one per job). A rerun with the same output reads the CSV, drops a torn last line, skips every
+block it asks for that already has its episodes, evaluates again a block with fewer episodes
+than asked for (e.g. ``episodes`` raised from 5 to 30), and leaves blocks it does not ask for
+alone.
 
 Beside the CSV, ``<csv>.settings.json`` records what its numbers depend on beyond the block:
 the evaluation settings (``seed``, ``max_episode_steps``, ``env_id``, ``deterministic``), the
@@ -43,13 +44,17 @@ here too.
 
 from __future__ import annotations
 
+import multiprocessing
 import os
+import signal
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import torch
 from tqdm import tqdm
 
 from terl_wrappers.analysis.perturbations import (
@@ -181,6 +186,7 @@ def evaluate_robustness(
     threads: int | None = 1,
     on_bad_run: Callable[[RunInfo, Exception], None] | None = None,
     grid: str = "paper",
+    jobs: int = 1,
 ) -> Path:
     """Evaluate trained policies under perturbations, appending one CSV row per episode.
 
@@ -209,6 +215,9 @@ def evaluate_robustness(
         grid: The named grid of the levels (:data:`GRIDS`): ``"paper"`` (the paper's mass,
             action noise and observation noise levels) or ``"stress"`` (every perturbation at
             an easy, a medium and a hard level).
+        jobs: Worker processes evaluating blocks at once (each with ``threads`` torch
+            threads). The rows are the same for any number of jobs; with more than one, the
+            blocks are written to the CSV in the order they finish.
 
     Returns:
         The CSV's path.
@@ -224,6 +233,8 @@ def evaluate_robustness(
         raise ValueError(f"episodes must be a positive int, got {episodes!r}")
     if max_episode_steps is not None and max_episode_steps < 1:
         raise ValueError(f"max_episode_steps must be positive, got {max_episode_steps}")
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ValueError(f"jobs must be a positive int, got {jobs!r}")
     runs = find_runs(policies, needs=POLICY_FILE)
     path = Path(output)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -258,21 +269,32 @@ def evaluate_robustness(
         loaded = skipping_bad_runs(
             pending, lambda run: load_policy(run.policy_path), None if on_bad_run is None else skip
         )
-        for run, (policy, meta) in loaded:
-            _evaluate_run(
-                run,
-                policy,
-                meta,
-                todo[run.run],
-                episodes=episodes,
-                path=path,
-                seed=seed,
-                max_episode_steps=max_episode_steps,
-                env_id=env_id,
-                deterministic=deterministic,
-                bar=bar,
-            )
+        protocol = _Protocol(episodes, seed, max_episode_steps, env_id, deterministic)
+        if jobs == 1:
+            for run, (policy, meta) in loaded:
+                _evaluate_run(run, policy, meta, todo[run.run], protocol, path, bar)
+        else:
+            blocks_todo = [(run, block) for run, _ in loaded for block in todo[run.run]]
+            if blocks_todo:
+                _evaluate_in_parallel(blocks_todo, protocol, path, bar, jobs, threads)
     return path
+
+
+@dataclass(frozen=True)
+class _Protocol:
+    """The settings every block of one evaluation shares."""
+
+    episodes: int
+    seed: int
+    max_episode_steps: int | None
+    env_id: str | None
+    deterministic: bool
+
+    def make_env(self, meta: Mapping[str, Any]) -> tuple[str, gym.Env[Any, Any]]:
+        """The policy's task id (or the override) and a fresh env of it."""
+        task_id = self.env_id or meta["env_id"]
+        kwargs = {"max_episode_steps": self.max_episode_steps} if self.max_episode_steps else {}
+        return task_id, make_env(task_id, record_statistics=False, **kwargs)
 
 
 def _evaluate_run(
@@ -280,51 +302,124 @@ def _evaluate_run(
     policy: Policy,
     meta: Mapping[str, Any],
     blocks: Sequence[tuple[str, float]],
-    *,
-    episodes: int,
+    protocol: _Protocol,
     path: Path,
-    seed: int,
-    max_episode_steps: int | None,
-    env_id: str | None,
-    deterministic: bool,
     bar: tqdm,
 ) -> None:
-    task_id = env_id or meta["env_id"]
-    task = run.task if env_id is None else task_name(env_id)
-    kwargs = {"max_episode_steps": max_episode_steps} if max_episode_steps else {}
-    env = make_env(task_id, record_statistics=False, **kwargs)
-    action_normalizer = ActionNormalizer(env.action_space)
+    """Evaluate one run's blocks on one env, appending each block's rows as it finishes."""
+    task_id, env = protocol.make_env(meta)
     try:
         check_policy_fits(
             policy, env, policy_path=run.policy_path, env_id=task_id, trained_on=meta["env_id"]
         )
         for perturbation, level in blocks:
             bar.set_postfix_str(f"{run.run} {perturbation}={level:g}", refresh=False)
-            rows = []
-            with perturbed(env, perturbation, level, seed) as penv:
-                for episode in range(episodes):
-                    result = evaluate(
-                        policy,
-                        penv,
-                        action_normalizer,
-                        1,
-                        seed=seed + episode,
-                        deterministic=deterministic,
-                    )
-                    rows.append(
-                        EpisodeResult(
-                            run=run.run,
-                            task=task,
-                            method=run.method,
-                            seed=run.seed,
-                            perturbation=perturbation,
-                            level=float(level),
-                            episode=episode,
-                            episode_return=float(result.returns[0]),
-                            length=int(result.lengths[0]),
-                        )
-                    )
-                    bar.update(1)
+            rows = _evaluate_block(
+                run, policy, env, perturbation, level, protocol, lambda: bar.update(1)
+            )
             append_results(path, rows)
     finally:
         env.close()
+
+
+def _evaluate_block(
+    run: RunInfo,
+    policy: Policy,
+    env: gym.Env[Any, Any],
+    perturbation: str,
+    level: float,
+    protocol: _Protocol,
+    on_episode: Callable[[], None] = lambda: None,
+) -> list[EpisodeResult]:
+    """The rows of one (run, perturbation, level) block: ``protocol.episodes`` episodes."""
+    task = run.task if protocol.env_id is None else task_name(protocol.env_id)
+    action_normalizer = ActionNormalizer(env.action_space)
+    rows = []
+    with perturbed(env, perturbation, level, protocol.seed) as penv:
+        for episode in range(protocol.episodes):
+            result = evaluate(
+                policy,
+                penv,
+                action_normalizer,
+                1,
+                seed=protocol.seed + episode,
+                deterministic=protocol.deterministic,
+            )
+            rows.append(
+                EpisodeResult(
+                    run=run.run,
+                    task=task,
+                    method=run.method,
+                    seed=run.seed,
+                    perturbation=perturbation,
+                    level=float(level),
+                    episode=episode,
+                    episode_return=float(result.returns[0]),
+                    length=int(result.lengths[0]),
+                )
+            )
+            on_episode()
+    return rows
+
+
+def _evaluate_in_parallel(
+    blocks: Sequence[tuple[RunInfo, tuple[str, float]]],
+    protocol: _Protocol,
+    path: Path,
+    bar: tqdm,
+    jobs: int,
+    threads: int | None,
+) -> None:
+    """Evaluate ``blocks`` in ``jobs`` worker processes, appending each block as it comes back.
+
+    Every block is reset and seeded on its own (see the module's docstring), so a block's rows
+    do not depend on which worker ran it or what ran before; only the order of the blocks in
+    the CSV follows the order they finish in.
+    """
+    # spawn: a fresh interpreter per worker, so no torch or MuJoCo state is inherited by fork.
+    context = multiprocessing.get_context("spawn")
+    pool = context.Pool(min(jobs, len(blocks)), _init_worker, (protocol, threads))
+    try:
+        for run, perturbation, level, rows in pool.imap_unordered(_worker_block, blocks):
+            bar.set_postfix_str(f"{run} {perturbation}={level:g}", refresh=False)
+            append_results(path, rows)
+            bar.update(len(rows))
+        pool.close()
+    finally:
+        # On an error or Ctrl-C the blocks in flight are dropped: their rows were not written.
+        pool.terminate()
+        pool.join()
+
+
+# One worker process's protocol, and the policies and envs it has loaded (by policy file and
+# task id), reused across the blocks it is given.
+_worker: dict[str, Any] = {}
+
+
+def _init_worker(protocol: _Protocol, threads: int | None) -> None:
+    # Ctrl-C is the parent's to handle: it terminates the pool.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if threads is not None:
+        torch.set_num_threads(threads)
+    _worker.update(protocol=protocol, policies={}, envs={})
+
+
+def _worker_block(
+    job: tuple[RunInfo, tuple[str, float]],
+) -> tuple[str, str, float, list[EpisodeResult]]:
+    run, (perturbation, level) = job
+    protocol: _Protocol = _worker["protocol"]
+    policies: dict[Path, tuple[Policy, Mapping[str, Any]]] = _worker["policies"]
+    envs: dict[str, gym.Env[Any, Any]] = _worker["envs"]
+    if run.policy_path not in policies:
+        policies[run.policy_path] = load_policy(run.policy_path)
+    policy, meta = policies[run.policy_path]
+    task_id = protocol.env_id or meta["env_id"]
+    if task_id not in envs:
+        envs[task_id] = protocol.make_env(meta)[1]
+    env = envs[task_id]
+    check_policy_fits(
+        policy, env, policy_path=run.policy_path, env_id=task_id, trained_on=meta["env_id"]
+    )
+    rows = _evaluate_block(run, policy, env, perturbation, level, protocol)
+    return run.run, perturbation, level, rows
