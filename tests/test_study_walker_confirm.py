@@ -33,6 +33,7 @@ def study(mode: str, out: Path, archive: Path, first: Path) -> str:
         **os.environ,
         "CONFIRM_ARCHIVE": str(archive),
         "CONFIRM_SB3_ARCHIVE": str(archive.parent / "archive_sb3"),
+        "CONFIRM_EVALUATION_ARCHIVE": str(archive.parent / "evaluation"),
         "FIRST_STUDY_ARCHIVE": str(first),
     }
     result = subprocess.run(
@@ -104,6 +105,46 @@ def test_restore_brings_the_first_studys_seeds_and_archive_then_archive_keeps_ne
     assert f"restored walker-confirm-sb3/{name}" in printed
     assert (fresh / "walker-confirm-sb3" / "runs" / name / "terl_model.pt").is_file()
     assert len(list((fresh / "walker-confirm" / "runs").iterdir())) == 11
+
+
+def test_the_evaluation_is_archived_as_far_as_it_goes_and_resumes_from_the_archive(tmp_path):
+    out, archive, first = tmp_path / "out", tmp_path / "archive", tmp_path / "first"
+    kept = tmp_path / "evaluation"
+    evaluation = out / "evaluation"
+    evaluation.mkdir(parents=True)
+    header = "run,task,method,seed,perturbation,level,episode,return,length\n"
+    (evaluation / "robustness.csv").write_text(header + "a,walker-walk,sac,1,none,0.0,0,9.5,1000\n")
+    (evaluation / "robustness.csv.settings.json").write_text("{}")
+    (evaluation / "commit.txt").write_text("abc\n")
+    assert study("archive", out, archive, first) == (
+        "archived evaluation/robustness.csv (2 lines)\n"
+    )
+    assert sorted(p.name for p in kept.iterdir()) == [
+        "commit.txt",
+        "robustness.csv",
+        "robustness.csv.settings.json",
+    ]
+    assert study("archive", out, archive, first) == ""  # nothing new
+    with (evaluation / "robustness.csv").open("a") as csv_file:
+        csv_file.write("a,walker-walk,sac,1,none,0.0,1,9.0,1000\n")
+    (evaluation / "compression.csv").write_text("the compression rows\n")
+    assert study("archive", out, archive, first) == (
+        "archived evaluation/robustness.csv (3 lines)\narchived evaluation/compression.csv\n"
+    )
+
+    # Another machine goes on from the archive; one that has got further keeps its own.
+    fresh = tmp_path / "fresh"
+    assert "restored evaluation/robustness.csv (3 lines)" in study("restore", fresh, archive, first)
+    for name in ("robustness.csv", "compression.csv", "commit.txt"):
+        assert (fresh / "evaluation" / name).read_text() == (kept / name).read_text()
+    with (evaluation / "robustness.csv").open("a") as csv_file:
+        csv_file.write("a,walker-walk,sac,1,none,0.0,2,8.0,1000\n")
+    assert "evaluation" not in study("restore", out, archive, first)
+    assert len((evaluation / "robustness.csv").read_text().splitlines()) == 4
+    # A stale folder does not overwrite an archive that has got further.
+    (evaluation / "robustness.csv").write_text(header)
+    assert "robustness" not in study("archive", out, archive, first)
+    assert len((kept / "robustness.csv").read_text().splitlines()) == 3
 
 
 def folder_size(folder: Path) -> str:

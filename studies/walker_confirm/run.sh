@@ -3,8 +3,8 @@
 # hypotheses, tests and levels were fixed before any of its new runs finished).
 #
 #   bash studies/walker_confirm/run.sh train [OUT]     # restore, then train what is missing
-#   bash studies/walker_confirm/run.sh archive [OUT]   # keep OUT's finished runs in the repository
-#   bash studies/walker_confirm/run.sh restore [OUT]   # copy the archived runs OUT lacks into it
+#   bash studies/walker_confirm/run.sh archive [OUT]   # keep OUT's finished work in the repository
+#   bash studies/walker_confirm/run.sh restore [OUT]   # copy the archived work OUT lacks into it
 #   bash studies/walker_confirm/run.sh levels [OUT]    # choose the study's levels from SAC alone
 #   bash studies/walker_confirm/run.sh evaluate [OUT]  # the protocol on every policy (resumable)
 #   bash studies/walker_confirm/run.sh analyze [OUT]   # H1-H3 (primary.md) from the evaluation
@@ -19,8 +19,10 @@
 # Archive: studies/walker_confirm/archive/RUN/ (archive_sb3/ for the SB3 arm) holds each new
 # finished run (policy, final evaluation trajectories, summary, TensorBoard log; not the
 # checkpoint, which holds the replay buffer), logs/ beside them its training log, with this
-# machine's folders written as OUT, REPO, ~. CONFIRM_ARCHIVE, CONFIRM_SB3_ARCHIVE and
-# FIRST_STUDY_ARCHIVE name other archive folders (the tests use them).
+# machine's folders written as OUT, REPO, ~; studies/walker_confirm/evaluation/ the evaluation's
+# CSVs as far as they go, so that an evaluation resumes from any machine too.
+# CONFIRM_ARCHIVE, CONFIRM_SB3_ARCHIVE, CONFIRM_EVALUATION_ARCHIVE and FIRST_STUDY_ARCHIVE name
+# other archive folders (the tests use them).
 set -euo pipefail
 # Functions (its own and studies/archive_lib.sh's), then one line that runs main: bash has read
 # them all before it runs anything, so editing the files while a study trains (hours) cannot
@@ -29,18 +31,77 @@ STUDY_COMMIT=fa177b5
 # The wrapper arm (SB3) is trained by the commit whose examples/sb3_study.py keeps the wrapper's
 # final model (terl_model.pt); sweeps/study_walker_confirm_sb3.toml says why.
 SB3_COMMIT=847b821
+# The evaluation's code: the first commit whose `terl evaluate` has --jobs, frozen like the
+# training code, so that an evaluation spread over several sittings is done by one code.
+EVAL_COMMIT=897f9b9
+# Worker processes of `terl evaluate` (the rows are the same for any number).
+EVAL_JOBS=${CONFIRM_EVAL_JOBS:-2}
 repo=$(git -C "$(dirname "$0")" rev-parse --show-toplevel)
 # archive_sweep, restore_run, restore_sweep, frozen_code.
 . "$repo/studies/archive_lib.sh"
 archive=${CONFIRM_ARCHIVE:-$repo/studies/walker_confirm/archive}
 sb3_archive=${CONFIRM_SB3_ARCHIVE:-$repo/studies/walker_confirm/archive_sb3}
 first_archive=${FIRST_STUDY_ARCHIVE:-$repo/studies/walker/archive/walker}
+# The evaluation's files (their CSVs hold run names, no paths).
+evaluation_archive=${CONFIRM_EVALUATION_ARCHIVE:-$repo/studies/walker_confirm/evaluation}
 arms=(sac sac_terl sac_terl_alpha0)
 first_seeds=(1 2 3)
 
-archive_finished_runs() {
+archive_finished_work() {
   archive_sweep "$1" walker-confirm "$archive" "$first_archive"
   archive_sweep "$1" walker-confirm-sb3 "$sb3_archive"
+  archive_evaluation "$1/evaluation"
+}
+
+# lines FILE: its number of lines, 0 if it does not exist.
+lines() {
+  if [ -f "$1" ]; then wc -l <"$1"; else echo 0; fi
+}
+
+# copy_files FROM TO NAME...: copy each NAME that FROM has into TO, each in one rename.
+copy_files() {
+  local from=$1 to=$2 name
+  shift 2
+  mkdir -p "$to"
+  for name in "$@"; do
+    [ -f "$from/$name" ] || continue
+    cp -p "$from/$name" "$to/$name.partial"
+    mv "$to/$name.partial" "$to/$name"
+  done
+}
+
+# archive_evaluation FOLDER: keep the evaluation if it has got further than the archive (more
+# episode rows; a CSV caught while a block is appended may end in a torn line, which `terl
+# evaluate` drops, evaluating that block again), and the compression CSV once it is written.
+archive_evaluation() {
+  local folder=$1
+  if [ "$(lines "$folder/robustness.csv")" -gt "$(lines "$evaluation_archive/robustness.csv")" ]
+  then
+    copy_files "$folder" "$evaluation_archive" commit.txt robustness.csv \
+      robustness.csv.settings.json
+    echo "archived evaluation/robustness.csv ($(lines "$folder/robustness.csv") lines)"
+  fi
+  if [ -f "$folder/compression.csv" ] &&
+    ! cmp -s "$folder/compression.csv" "$evaluation_archive/compression.csv"; then
+    copy_files "$folder" "$evaluation_archive" compression.csv
+    echo "archived evaluation/compression.csv"
+  fi
+}
+
+# restore_evaluation FOLDER: bring back the archived evaluation where it has got further than
+# FOLDER's, so that `evaluate` goes on from where the archive stands.
+restore_evaluation() {
+  local folder=$1
+  if [ "$(lines "$evaluation_archive/robustness.csv")" -gt "$(lines "$folder/robustness.csv")" ]
+  then
+    copy_files "$evaluation_archive" "$folder" commit.txt robustness.csv \
+      robustness.csv.settings.json
+    echo "restored evaluation/robustness.csv ($(lines "$folder/robustness.csv") lines)"
+  fi
+  if [ -f "$evaluation_archive/compression.csv" ] && [ ! -f "$folder/compression.csv" ]; then
+    copy_files "$evaluation_archive" "$folder" compression.csv
+    echo "restored evaluation/compression.csv"
+  fi
 }
 
 restore_archived_runs() {
@@ -54,6 +115,11 @@ restore_archived_runs() {
   done
   restore_sweep "$archive" "$out" walker-confirm
   restore_sweep "$sb3_archive" "$out" walker-confirm-sb3
+}
+
+restore_archived_work() {
+  restore_archived_runs "$1"
+  restore_evaluation "$1/evaluation"
 }
 
 # sweep_with OUT COMMIT SWEEP_FILE SWEEP SCRIPTS: train a sweep with COMMIT's code. The sweep
@@ -94,26 +160,37 @@ levels() {
     --json "$folder/levels.json"
 }
 
-# The protocol (docs/results/study_walker_confirm.md, "The evaluation"): every policy at the
-# study levels (studies/walker_confirm/levels/levels.json) and the paper's, 30 episodes each,
-# reset seeds 0-29; 30 rolled-out trajectories for bzip2. Resumable: terl evaluate keeps what
-# it has and evaluates the missing blocks.
+# terl_with OUT COMMAND ARGS: the terl CLI of the evaluation's frozen code, at nice 19.
+terl_with() {
+  local code
+  code=$(frozen_code "$1" "$EVAL_COMMIT")
+  shift
+  PYTHONPATH="$code" MUJOCO_GL="${MUJOCO_GL:-egl}" nice -n 19 \
+    python -c "from terl_wrappers.cli import main; raise SystemExit(main())" "$@"
+}
+
+# The protocol (docs/results/study_walker_confirm.md, "The evaluation"): every trained policy
+# at the study levels (studies/walker_confirm/levels/levels.json) and the paper's, 30 episodes
+# each, reset seeds 0-29; 30 rolled-out trajectories for bzip2. Resumable: terl evaluate keeps
+# what it has and evaluates the missing blocks, and a run that finished training since is
+# evaluated when `evaluate` runs again (it may run while `train` does). Archive as it goes:
+# `archive` keeps the CSVs as far as they are.
 evaluate() {
-  local out=$1 folder=$1/evaluation runs run
-  restore_archived_runs "$out" >/dev/null
+  local out=$1 folder=$1/evaluation runs=() run
+  restore_archived_work "$out" >/dev/null
   mkdir -p "$folder"
-  git -C "$repo" rev-parse HEAD >"$folder/commit.txt"
-  runs=("$out"/walker-confirm/runs/*/ "$first_archive"/walker-walk__sac_terl_strong__seed*/)
-  # The SB3 arm, once trained (exploratory).
-  for run in "$out"/walker-confirm-sb3/runs/*/; do
+  git -C "$repo" rev-parse "$EVAL_COMMIT" >"$folder/commit.txt"
+  # The finished runs: the three main arms, the strong arm and (exploratory) the SB3 arm.
+  for run in "$out"/walker-confirm/runs/*/ "$first_archive"/walker-walk__sac_terl_strong__seed*/ \
+    "$out"/walker-confirm-sb3/runs/*/; do
     [ -f "$run/summary.json" ] && runs+=("$run")
   done
-  MUJOCO_GL="${MUJOCO_GL:-egl}" nice -n 19 terl evaluate "${runs[@]}" \
+  terl_with "$out" evaluate "${runs[@]}" \
     --mass-scales 0.2 0.46 0.5 0.75 1.25 1.3 1.5 1.8 \
     --action-sigmas 0.05 0.1 0.15 0.2 0.25 0.3 0.52 0.72 0.96 \
     --obs-sigmas 0.02 0.04 0.06 0.08 0.1 0.27 0.37 0.49 \
-    --episodes 30 --seed 0 --no-progress -o "$folder/robustness.csv"
-  MUJOCO_GL="${MUJOCO_GL:-egl}" nice -n 19 terl compress "${runs[@]}" --rollout-episodes 30 \
+    --episodes 30 --seed 0 --no-progress --jobs "$EVAL_JOBS" -o "$folder/robustness.csv"
+  terl_with "$out" compress "${runs[@]}" --rollout-episodes 30 \
     --seed 0 --decimals 1 --algorithm bzip2 -o "$folder/compression.csv"
 }
 
@@ -128,8 +205,8 @@ main() {
   local out=${2:-$HOME/terl-study}
   case "${1:-}" in
     train) train "$out" ;;
-    archive) archive_finished_runs "$out" ;;
-    restore) restore_archived_runs "$out" ;;
+    archive) archive_finished_work "$out" ;;
+    restore) restore_archived_work "$out" ;;
     levels) levels "$out" ;;
     evaluate) evaluate "$out" ;;
     analyze) analyze "$out" ;;
