@@ -333,3 +333,74 @@ def test_the_sb3_arm_keeps_the_first_studys_settings_and_its_behaviour_before_wa
             assert old[(run.method, run.seed)] == args
     assert sorted({r.seed for r in confirm.runs()}) == [1, 2, 3]
     confirm.check_flags(REPO / "examples")  # sb3_study.py's parser takes every flag
+
+
+def test_exploratory_report_compares_the_pairs_on_study_and_paper_levels(tmp_path):
+    exploratory = load_module("exploratory")
+    study_levels = {"mass": [0.2, 0.2, 0.46, 1.3, 1.5, 1.8], "action_noise": [0.52, 0.72, 0.96]}
+    study_levels["obs_noise"] = [0.27, 0.37, 0.49]
+    sides = ["mass_lighter"] * 3 + ["mass_heavier"] * 3
+    chosen = [{"side": s, "level": lv} for s, lv in zip(sides, study_levels["mass"], strict=True)]
+    chosen += [
+        {"side": p, "level": lv} for p in ("action_noise", "obs_noise") for lv in study_levels[p]
+    ]
+    levels = tmp_path / "levels.json"
+    levels.write_text(json.dumps(chosen))
+    paper = {"mass": [0.5, 0.75, 1.25, 1.5], "action_noise": [0.05, 0.1, 0.15, 0.2, 0.25, 0.3]}
+    paper["obs_noise"] = [0.02, 0.04, 0.06, 0.08, 0.1]
+    rows = ["run,task,method,seed,perturbation,level,episode,return,length"]
+    comp = ["run,task,method,seed,episode,length,raw_bytes,compressed_bytes,algorithm,decimals"]
+    for method, kept in (("sac", 60.0), ("sac_terl", 80.0)):
+        for seed in (1, 2, 3):
+            run = f"walker-walk__{method}__seed{seed}"
+            base = 900.0 + 10 * seed
+            # Each seed keeps `kept` (+-1) at every level but x0.2, where it keeps half of it.
+            blocks = {("none", 0.0): base}
+            for p, levels_of in (*study_levels.items(), *paper.items()):
+                for level in levels_of:
+                    share = kept / 2 if (p, level) == ("mass", 0.2) else kept + (seed - 2)
+                    blocks[(p, level)] = base * share / 100
+            for (p, level), value in blocks.items():
+                rows += [
+                    f"{run},walker-walk,{method},{seed},{p},{level},{e},{value},1000"
+                    for e in range(30)
+                ]
+            size = 18000 + 50 * seed  # the same for both arms
+            comp += [
+                f"{run},walker-walk,{method},{seed},{e},1000,99000,{size},bzip2,1"
+                for e in range(30)
+            ]
+    robustness, compression = tmp_path / "robustness.csv", tmp_path / "compression.csv"
+    robustness.write_text("\n".join(rows) + "\n")
+    compression.write_text("\n".join(comp) + "\n")
+
+    metrics = exploratory.metrics_of(levels)
+    values = exploratory.per_seed_values(exploratory.read_results(robustness), compression, metrics)
+    # x0.2 counts twice, as in H1: (2 * 40 + 4 * 81) / 6 for sac_terl seed 3.
+    assert values["sac_terl"][3]["kept_mass_study"] == pytest.approx((2 * 40 + 4 * 81) / 6)
+    assert values["sac_terl"][3]["kept_mass_paper"] == pytest.approx(81)
+    assert (
+        values["sac"][1]["return"] == pytest.approx(910)
+        and values["sac"][1]["bzip2_bytes"] == 18050
+    )
+    verdicts = {
+        (c.method, c.baseline, c.metric.key): c for c in exploratory.compare_pairs(values, metrics)
+    }
+    assert set(verdicts) == {("sac_terl", "sac", m.key) for m in metrics}
+    assert verdicts[("sac_terl", "sac", "kept_obs_noise_paper")].difference == pytest.approx(20)
+    assert verdicts[("sac_terl", "sac", "kept_obs_noise_paper")].verdict == "better"
+    assert verdicts[("sac_terl", "sac", "return")].verdict == "cannot be told"
+    assert (
+        verdicts[("sac_terl", "sac", "bzip2_bytes")].verdict == "primary: H2, judged in primary.md"
+    )
+
+    text = exploratory.write_report(robustness, compression, levels, tmp_path / "report")
+    assert "no correction for the many comparisons" in text
+    assert "Not compared (an arm not evaluated): `sac_terl` - `sac_terl_alpha0`" in text
+    assert "| `sac_terl` | 3 | 930 | 67.3 | 81 |" in text
+    for figure in ("degradation", "paper_aggregate"):
+        assert (tmp_path / "report" / f"{figure}.png").stat().st_size > 10_000
+
+    robustness.write_text("\n".join(r for r in rows if ",obs_noise,0.49," not in r) + "\n")
+    with pytest.raises(ValueError, match=r"sac seed 1 has not 30 episodes at: obs_noise 0.49 \(0"):
+        exploratory.per_seed_values(exploratory.read_results(robustness), compression, metrics)

@@ -7,7 +7,7 @@
 #   bash studies/walker_confirm/run.sh restore [OUT]   # copy the archived work OUT lacks into it
 #   bash studies/walker_confirm/run.sh levels [OUT]    # choose the study's levels from SAC alone
 #   bash studies/walker_confirm/run.sh evaluate [OUT]  # the protocol on every policy (resumable)
-#   bash studies/walker_confirm/run.sh analyze [OUT]   # H1-H3 (primary.md) from the evaluation
+#   bash studies/walker_confirm/run.sh analyze [OUT]   # H1-H3 (primary.md), then exploratory/
 #
 # OUT defaults to ~/terl-study. The scripts' runs go to OUT/walker-confirm, two at a time, one
 # torch thread each, at nice 19, trained by a frozen copy (git archive) of the first study's
@@ -194,11 +194,14 @@ evaluate() {
     --seed 0 --decimals 1 --algorithm bzip2 -o "$folder/compression.csv"
 }
 
+# H1-H3 as pre-registered (primary.md), then the exploratory comparisons, per-seed tables and
+# degradation curves (exploratory/).
 analyze() {
-  local folder=$1/evaluation
+  local folder=$1/evaluation levels=$repo/studies/walker_confirm/levels/levels.json
   python "$repo/studies/walker_confirm/analyze.py" --robustness "$folder/robustness.csv" \
-    --compression "$folder/compression.csv" \
-    --levels "$repo/studies/walker_confirm/levels/levels.json" -o "$folder/primary.md"
+    --compression "$folder/compression.csv" --levels "$levels" -o "$folder/primary.md"
+  python "$repo/studies/walker_confirm/exploratory.py" --robustness "$folder/robustness.csv" \
+    --compression "$folder/compression.csv" --levels "$levels" -o "$folder/exploratory" >/dev/null
 }
 
 main() {

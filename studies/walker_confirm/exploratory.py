@@ -1,0 +1,289 @@
+"""The confirmatory walker study's exploratory analyses (so labelled wherever they appear).
+
+docs/results/study_walker_confirm.md lists them: everything that is not H1-H3. Each arm pair is
+compared on each metric by the first study's rule, Welch's 90% interval with no correction for
+the many comparisons: "better" or "worse" where the whole interval lies on one side of zero,
+else "cannot be told". None of them is a confirmation. Written to FOLDER:
+
+- exploratory.md: per-arm means, the pairs' comparisons, and every seed's metrics;
+- degradation.png/svg: return against level for every perturbation level evaluated, per arm,
+  with 90% intervals over seeds (normalized by the best arm's unperturbed mean: the paper's
+  aggregate, which on one task changes the scale only);
+- paper_aggregate.png/svg: the same at the paper's levels alone.
+
+    python studies/walker_confirm/exploratory.py --robustness robustness.csv \\
+        --compression compression.csv --levels levels.json -o FOLDER
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections import defaultdict
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from terl_wrappers.analysis.compression import read_compression
+from terl_wrappers.analysis.perturbations import PAPER_GRIDS
+from terl_wrappers.analysis.plots import plot_robustness
+from terl_wrappers.analysis.robustness import BASELINE, EpisodeResult, read_results
+from terl_wrappers.analysis.stats import CONFIDENCE, difference_ci, mean_ci
+
+EPISODES = 30
+#: The arms, in the page's order, and the pairs compared (method, baseline).
+ARMS = ("sac", "sac_terl", "sac_terl_alpha0", "sac_terl_strong", "sb3_sac", "sb3_sac_terl")
+PAIRS = (
+    ("sac_terl", "sac"),
+    ("sac_terl", "sac_terl_alpha0"),
+    ("sac_terl_alpha0", "sac"),
+    ("sac_terl_strong", "sac"),
+    ("sb3_sac_terl", "sb3_sac"),
+)
+#: The comparisons that are H1-H3: judged by analyze.py (primary.md), not here.
+PRIMARY = {
+    ("sac_terl", "sac", "kept_mass_study"): "H1",
+    ("sac_terl", "sac", "bzip2_bytes"): "H2",
+    ("sac_terl", "sac_terl_alpha0", "kept_mass_study"): "H3",
+}
+#: levels.json's sides -> the perturbation they are levels of.
+SIDES = {
+    "mass_lighter": "mass",
+    "mass_heavier": "mass",
+    "action_noise": "action_noise",
+    "obs_noise": "obs_noise",
+}
+
+
+@dataclass(frozen=True)
+class Metric:
+    """A per-seed metric: performance kept over ``blocks`` (a level given twice counts twice),
+    or, without blocks, the unperturbed return or bzip2 bytes per trajectory (by ``key``)."""
+
+    key: str
+    label: str
+    higher_is_better: bool
+    blocks: tuple[tuple[str, float], ...] = ()
+
+
+def metrics_of(levels_json: Path) -> list[Metric]:
+    """The exploratory metrics, their levels from the study's ``levels.json``."""
+    chosen = json.loads(levels_json.read_text())
+    study: dict[str, list[float]] = defaultdict(list)
+    for c in chosen:
+        study[SIDES[c["side"]]].append(round(float(c["level"]), 12))
+    if len(study["mass"]) != 6:
+        raise ValueError(f"{levels_json}: 6 mass levels expected, found {len(study['mass'])}")
+
+    def blocks(perturbation: str, levels: Sequence[float]) -> tuple[tuple[str, float], ...]:
+        return tuple((perturbation, round(float(level), 12)) for level in levels)
+
+    names = {"mass": "mass change", "action_noise": "action noise", "obs_noise": "obs. noise"}
+    return [
+        Metric("return", "return, unperturbed", True),
+        # As H1 and H3 measure it: x0.2 stands for two losses and counts twice.
+        *(
+            Metric(f"kept_{p}_study", f"kept, {names[p]}, study levels (%)", True, blocks(p, lv))
+            for p, lv in study.items()
+        ),
+        *(
+            Metric(f"kept_{p}_paper", f"kept, {names[p]}, paper's levels (%)", True, blocks(p, lv))
+            for p, lv in PAPER_GRIDS.items()
+        ),
+        Metric("bzip2_bytes", "bzip2 bytes per trajectory", False),
+    ]
+
+
+def per_seed_values(
+    rows: Sequence[EpisodeResult], compression: Path, metrics: Sequence[Metric]
+) -> dict[str, dict[int, dict[str, float]]]:
+    """Arm -> seed -> metric key -> value, for every evaluated run.
+
+    Raises:
+        ValueError: If a run lacks a level a metric needs, or has other than 30 episodes there.
+    """
+    returns: dict[tuple[str, int], dict[tuple[str, float], list[float]]] = defaultdict(
+        lambda: defaultdict(list)
+    )
+    for r in rows:
+        if r.seed is None:
+            raise ValueError(f"run {r.run} has no seed")
+        returns[(r.method, r.seed)][(r.perturbation, round(r.level, 12))].append(r.episode_return)
+    values: dict[str, dict[int, dict[str, float]]] = defaultdict(dict)
+    for (method, seed), blocks in sorted(returns.items()):
+        needed = {(BASELINE, 0.0)} | {b for m in metrics for b in m.blocks}
+        problems = [
+            f"{p} {level:g} ({len(blocks.get((p, level), []))} episodes)"
+            for p, level in sorted(needed)
+            if len(blocks.get((p, level), [])) != EPISODES
+        ]
+        if problems:
+            raise ValueError(
+                f"{method} seed {seed} has not {EPISODES} episodes at: " + ", ".join(problems)
+            )
+        base = float(np.mean(blocks[(BASELINE, 0.0)]))
+        seed_values = {"return": base}
+        for m in metrics:
+            if m.blocks:
+                kept = [100 * float(np.mean(blocks[b])) / base for b in m.blocks]
+                seed_values[m.key] = float(np.mean(kept))
+        values[method][seed] = seed_values
+    sizes: dict[tuple[str, int], list[int]] = defaultdict(list)
+    for c in read_compression(compression):
+        if c.algorithm != "bzip2" or c.decimals != 1:
+            raise ValueError(f"{compression}: {c.run} is {c.algorithm} at {c.decimals} decimals")
+        if c.seed is not None:
+            sizes[(c.method, c.seed)].append(c.compressed_bytes)
+    for (method, seed), episode_sizes in sizes.items():
+        if len(episode_sizes) != EPISODES:
+            raise ValueError(
+                f"{compression}: {method} seed {seed} has {len(episode_sizes)} trajectories"
+            )
+        values[method].setdefault(seed, {})["bzip2_bytes"] = float(np.mean(episode_sizes))
+    return values
+
+
+@dataclass(frozen=True)
+class Comparison:
+    method: str
+    baseline: str
+    metric: Metric
+    n_method: int
+    n_baseline: int
+    difference: float
+    half_width: float
+
+    @property
+    def verdict(self) -> str:
+        primary = PRIMARY.get((self.method, self.baseline, self.metric.key))
+        if primary:
+            return f"primary: {primary}, judged in primary.md"
+        if not math.isfinite(self.half_width):
+            return "cannot be told (fewer than 2 seeds)"
+        low, high = self.difference - self.half_width, self.difference + self.half_width
+        if low > 0 or high < 0:
+            return "better" if (low > 0) == self.metric.higher_is_better else "worse"
+        return "cannot be told"
+
+
+def _samples(values: Mapping[str, Mapping[int, Mapping[str, float]]], arm: str, key: str):
+    return [v[key] for _, v in sorted(values.get(arm, {}).items()) if key in v]
+
+
+def compare_pairs(
+    values: Mapping[str, Mapping[int, Mapping[str, float]]], metrics: Sequence[Metric]
+) -> list[Comparison]:
+    """Every pair of :data:`PAIRS` whose arms both have the metric, on every metric."""
+    comparisons = []
+    for method, baseline in PAIRS:
+        for m in metrics:
+            a, b = _samples(values, method, m.key), _samples(values, baseline, m.key)
+            if a and b:
+                d, half = difference_ci(a, b, CONFIDENCE)
+                comparisons.append(Comparison(method, baseline, m, len(a), len(b), d, half))
+    return comparisons
+
+
+def _number(value: float) -> str:
+    if not math.isfinite(value):
+        return "-"
+    return f"{value:.3g}" if abs(value) < 100 else f"{value:.0f}"
+
+
+def markdown(
+    values: Mapping[str, Mapping[int, Mapping[str, float]]], metrics: Sequence[Metric]
+) -> str:
+    arms = [a for a in ARMS if a in values] + sorted(set(values) - set(ARMS))
+    lines = [
+        "Exploratory: Welch 90% intervals, no correction for the many comparisons; none of",
+        "these is a confirmation.",
+        "",
+        "Per arm, mean ± 90% interval over seeds (Student t):",
+        "",
+        "| metric | " + " | ".join(f"`{a}`" for a in arms) + " |",
+        "| --- |" + " --- |" * len(arms),
+    ]
+    for m in metrics:
+        cells = []
+        for arm in arms:
+            sample = _samples(values, arm, m.key)
+            if sample:
+                mean, half = mean_ci(sample, CONFIDENCE)
+                cells.append(f"{_number(mean)} ± {_number(half)} (n={len(sample)})")
+            else:
+                cells.append("-")
+        lines.append(f"| {m.label} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "The pairs, method minus baseline:",
+        "",
+        "| method | baseline | metric | n | difference [90% CI] | verdict |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for c in compare_pairs(values, metrics):
+        low, high = c.difference - c.half_width, c.difference + c.half_width
+        lines.append(
+            f"| `{c.method}` | `{c.baseline}` | {c.metric.label} | {c.n_method}, {c.n_baseline} "
+            f"| {_number(c.difference)} [{_number(low)}, {_number(high)}] | {c.verdict} |"
+        )
+    missing = [f"`{m}` - `{b}`" for m, b in PAIRS if m not in values or b not in values]
+    if missing:
+        lines += ["", "Not compared (an arm not evaluated): " + ", ".join(missing) + "."]
+    lines += [
+        "",
+        "Every seed:",
+        "",
+        "| arm | seed | " + " | ".join(m.label for m in metrics) + " |",
+        "| --- | --- |" + " --- |" * len(metrics),
+    ]
+    for arm in arms:
+        for seed, seed_values in sorted(values[arm].items()):
+            cells = [_number(seed_values.get(m.key, math.nan)) for m in metrics]
+            lines.append(f"| `{arm}` | {seed} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(robustness: Path, compression: Path, levels_json: Path, folder: Path) -> str:
+    """exploratory.md and the two figures in ``folder``; returns the Markdown."""
+    metrics = metrics_of(levels_json)
+    rows = read_results(robustness)
+    text = markdown(per_seed_values(rows, compression, metrics), metrics)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "exploratory.md").write_text(text)
+    plot_robustness(rows, folder / "degradation")
+    paper = {(p, round(level, 12)) for p, levels in PAPER_GRIDS.items() for level in levels}
+    plot_robustness(
+        [
+            r
+            for r in rows
+            if r.perturbation == BASELINE or (r.perturbation, round(r.level, 12)) in paper
+        ],
+        folder / "paper_aggregate",
+    )
+    return text
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robustness", type=Path, required=True, help="terl evaluate's CSV")
+    parser.add_argument("--compression", type=Path, required=True, help="terl compress's CSV")
+    parser.add_argument("--levels", type=Path, required=True, help="levels.json of levels.py")
+    parser.add_argument("-o", "--output", type=Path, required=True, help="the report's folder")
+    args = parser.parse_args(argv)
+    for path in (args.robustness, args.compression, args.levels):
+        if not path.is_file():
+            parser.error(f"{path}: no such file")
+    try:
+        text = write_report(args.robustness, args.compression, args.levels, args.output)
+    except ValueError as err:
+        parser.error(str(err))
+    sys.stdout.write(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
