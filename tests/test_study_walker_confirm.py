@@ -404,3 +404,22 @@ def test_exploratory_report_compares_the_pairs_on_study_and_paper_levels(tmp_pat
     robustness.write_text("\n".join(r for r in rows if ",obs_noise,0.49," not in r) + "\n")
     with pytest.raises(ValueError, match=r"sac seed 1 has not 30 episodes at: obs_noise 0.49 \(0"):
         exploratory.per_seed_values(exploratory.read_results(robustness), compression, metrics)
+
+
+def test_the_check_against_the_first_study_counts_identical_episodes(tmp_path):
+    check = load_module("check_first_study")
+    header = "run,task,method,seed,perturbation,level,episode,return,length\n"
+    old, new = tmp_path / "old.csv", tmp_path / "new.csv"
+    old.write_text(
+        header + "".join(f"a,walker-walk,sac,1,mass,0.5,{e},800.5,1000\n" for e in range(3))
+    )
+    rows = [f"a,walker-walk,sac,1,mass,0.5,{e},{800.5 if e else 800.25},1000\n" for e in range(4)]
+    new.write_text(header + "".join(rows))
+    assert check.compare_returns(new, old) == (
+        "3 episodes in both: 2 identical; 1 differ, the most by 0.25 (0.00031 of the return; "
+        "a mass 0.5 episode 0)"
+    )
+    assert check.compare_returns(old, old) == "3 episodes in both: 3 identical"
+    (tmp_path / "other.csv").write_text(header + "b,walker-walk,sac,1,none,0.0,0,1.0,1000\n")
+    with pytest.raises(ValueError, match="share no episode"):
+        check.compare_returns(tmp_path / "other.csv", old)

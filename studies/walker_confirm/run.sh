@@ -195,13 +195,16 @@ evaluate() {
 }
 
 # H1-H3 as pre-registered (primary.md), then the exploratory comparisons, per-seed tables and
-# degradation curves (exploratory/).
+# degradation curves (exploratory/), and the check of the first study's policies against that
+# study's committed returns (first_study_check.txt).
 analyze() {
   local folder=$1/evaluation levels=$repo/studies/walker_confirm/levels/levels.json
   python "$repo/studies/walker_confirm/analyze.py" --robustness "$folder/robustness.csv" \
     --compression "$folder/compression.csv" --levels "$levels" -o "$folder/primary.md"
   python "$repo/studies/walker_confirm/exploratory.py" --robustness "$folder/robustness.csv" \
     --compression "$folder/compression.csv" --levels "$levels" -o "$folder/exploratory" >/dev/null
+  python "$repo/studies/walker_confirm/check_first_study.py" "$folder/robustness.csv" \
+    "$repo/docs/results/study_walker/walker/robustness.csv" | tee "$folder/first_study_check.txt"
 }
 
 main() {
