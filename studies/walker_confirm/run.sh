@@ -177,7 +177,6 @@ terl_with() {
 # `archive` keeps the CSVs as far as they are.
 evaluate() {
   local out=$1 folder=$1/evaluation runs=() run
-  restore_archived_work "$out" >/dev/null
   mkdir -p "$folder"
   # One evaluation at a time: two would append the same blocks to one CSV.
   exec 9>"$folder/.evaluate.lock"
@@ -185,6 +184,7 @@ evaluate() {
     echo "run.sh evaluate: another evaluation of $folder is running; let it finish or stop it" >&2
     return 1
   fi
+  restore_archived_work "$out" >/dev/null
   git -C "$repo" rev-parse "$EVAL_COMMIT" >"$folder/commit.txt"
   # The finished runs: the three main arms, the strong arm and (exploratory) the SB3 arm.
   for run in "$out"/walker-confirm/runs/*/ "$first_archive"/walker-walk__sac_terl_strong__seed*/ \
