@@ -249,7 +249,11 @@ def _evaluation_grid(args: argparse.Namespace) -> dict[str, tuple[float, ...]]:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from terl_wrappers.analysis.robustness import evaluate_robustness, read_results
+    from terl_wrappers.analysis.robustness import (
+        EvaluationInUse,
+        evaluate_robustness,
+        read_results,
+    )
 
     grids = _evaluation_grid(args)
     skipped = _SkippedRuns("evaluate")
@@ -276,6 +280,9 @@ def _evaluate(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 130
+    except EvaluationInUse as err:
+        print(f"terl evaluate: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
     rows = read_results(path)
     print(f"{path}: {_count(rows)}")
     return skipped.exit_status()

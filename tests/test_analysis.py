@@ -15,7 +15,14 @@ import torch
 from torch.utils.tensorboard import SummaryWriter
 
 from terl_wrappers import cli
-from terl_wrappers.analysis import comparison, compression, plots, robustness, tables
+from terl_wrappers.analysis import (
+    comparison,
+    compression,
+    plots,
+    robustness,
+    robustness_store,
+    tables,
+)
 from terl_wrappers.analysis.compression import CompressionResult
 from terl_wrappers.analysis.predictability import RunBits
 from terl_wrappers.analysis.robustness import EpisodeResult
@@ -787,6 +794,39 @@ def test_an_interrupted_evaluation_says_how_to_go_on(tmp_path, monkeypatch, caps
     assert cli.main(["evaluate", str(tmp_path / "runs"), "-o", str(out)]) == 130
     said = capsys.readouterr().err
     assert f"interrupted; the finished blocks are in {out}: run the same command again" in said
+
+
+def test_one_evaluation_writes_a_csv_at_a_time_and_repeated_rows_are_kept_once(
+    tmp_path, monkeypatch, capsys
+):
+    _save_tiny_policy(tmp_path / "runs" / "cheetah-run__sac__seed1")
+    out = tmp_path / "robustness.csv"
+    flags = ["--max-episode-steps", "5", "--episodes", "2", "--mass-scales", "0.5"]
+    command = ["evaluate", str(tmp_path / "runs"), "--perturbations", "mass", *flags]
+    with robustness_store.evaluation_lock(out):  # another evaluation, as far as flock can tell
+        assert cli.main([*command, "--no-progress", "-o", str(out)]) == 2
+    said = capsys.readouterr().err
+    assert f"another evaluation is writing {out} (it holds {out}.lock)" in said
+    assert not out.exists()
+    assert cli.main([*command, "--no-progress", "-o", str(out)]) == 0
+    rows = robustness.read_results(out)
+    assert len(rows) == 4
+
+    # Two evaluations at once before the lock: the mass block appended twice, the same numbers.
+    lines = out.read_text().splitlines(keepends=True)
+    out.write_text("".join(lines + lines[3:]))
+    calls = []
+    monkeypatch.setattr(robustness, "evaluate", lambda *a, **k: calls.append(1))
+    kwargs = {"episodes": 2, "output": out, "max_episode_steps": 5, "progress": False}
+    with pytest.warns(UserWarning, match="2 episode rows were written twice"):
+        robustness.evaluate_robustness(tmp_path / "runs", {"mass": [0.5]}, **kwargs)
+    assert calls == [] and robustness.read_results(out) == rows
+    out.write_text("".join([*lines, lines[-1].replace(",5\n", ",6\n")]))  # another length
+    with pytest.raises(
+        ValueError,
+        match=r"episode 1 of cheetah-run__sac__seed1 mass 0\.5 is written twice with different",
+    ):
+        robustness.evaluate_robustness(tmp_path / "runs", {"mass": [0.5]}, **kwargs)
 
 
 def test_evaluate_robustness_skips_a_run_whose_policy_cannot_be_read(tmp_path):

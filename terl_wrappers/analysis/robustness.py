@@ -25,7 +25,8 @@ flushed and synced to disk; an interrupted evaluation loses at most the blocks i
 (one per job). A rerun with the same output reads the CSV, drops a torn last line, skips every
 block it asks for that already has its episodes, evaluates again a block with fewer episodes
 than asked for (e.g. ``episodes`` raised from 5 to 30), and leaves blocks it does not ask for
-alone.
+alone. While an evaluation writes a CSV it holds ``<csv>.lock``: a second one started on the
+same CSV is refused (:class:`EvaluationInUse`), since both would append the blocks missing.
 
 Beside the CSV, ``<csv>.settings.json`` records what its numbers depend on beyond the block:
 the evaluation settings (``seed``, ``max_episode_steps``, ``env_id``, ``deterministic``), the
@@ -85,7 +86,9 @@ from terl_wrappers.analysis.robustness_store import (
     BASELINE_LEVEL,
     COLUMNS,
     EpisodeResult,
+    EvaluationInUse,
     append_results,
+    evaluation_lock,
     finished_blocks,
     level_key,
     policy_fingerprint,
@@ -122,6 +125,7 @@ __all__ = [
     "STRESS_GRIDS",
     "CurvePoint",
     "EpisodeResult",
+    "EvaluationInUse",
     "block_of",
     "evaluate_robustness",
     "evaluated_blocks",
@@ -227,6 +231,7 @@ def evaluate_robustness(
         ValueError: For bad perturbations or counts, duplicate run names, an existing CSV with
             other columns, or one with rows evaluated with other settings (see the module's
             docstring); a policy file that cannot be loaded, without ``on_bad_run``.
+        EvaluationInUse: If another evaluation is writing ``output`` now.
     """
     grids = resolve_perturbations(perturbations, grid)
     if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
@@ -248,35 +253,39 @@ def evaluate_robustness(
         "deterministic": deterministic,
     }
     policies = {run.run: policy_fingerprint(run.policy_path) for run in runs}
-    finished = finished_blocks(path, wanted, episodes, settings, policies, definitions(grids))
-    todo = {
-        run.run: [b for b in blocks if (run.run, b[0], level_key(b[1])) not in finished]
-        for run in runs
-    }
-    total = episodes * sum(len(v) for v in todo.values())
-    with (
-        torch_threads(threads),
-        tqdm(total=total, disable=not progress, desc="robustness", unit="ep") as bar,
-    ):
+    # One evaluation writes a CSV at a time: two would append the same blocks.
+    with evaluation_lock(path):
+        finished = finished_blocks(path, wanted, episodes, settings, policies, definitions(grids))
+        todo = {
+            run.run: [b for b in blocks if (run.run, b[0], level_key(b[1])) not in finished]
+            for run in runs
+        }
+        total = episodes * sum(len(v) for v in todo.values())
+        with (
+            torch_threads(threads),
+            tqdm(total=total, disable=not progress, desc="robustness", unit="ep") as bar,
+        ):
 
-        def skip(run: RunInfo, err: Exception) -> None:
-            assert on_bad_run is not None  # skip is passed only with it
-            bar.total -= episodes * len(todo[run.run])  # the run's episodes will not come
-            bar.refresh()
-            on_bad_run(run, err)
+            def skip(run: RunInfo, err: Exception) -> None:
+                assert on_bad_run is not None  # skip is passed only with it
+                bar.total -= episodes * len(todo[run.run])  # the run's episodes will not come
+                bar.refresh()
+                on_bad_run(run, err)
 
-        pending = [run for run in runs if todo[run.run]]
-        loaded = skipping_bad_runs(
-            pending, lambda run: load_policy(run.policy_path), None if on_bad_run is None else skip
-        )
-        protocol = _Protocol(episodes, seed, max_episode_steps, env_id, deterministic)
-        if jobs == 1:
-            for run, (policy, meta) in loaded:
-                _evaluate_run(run, policy, meta, todo[run.run], protocol, path, bar)
-        else:
-            blocks_todo = [(run, block) for run, _ in loaded for block in todo[run.run]]
-            if blocks_todo:
-                _evaluate_in_parallel(blocks_todo, protocol, path, bar, jobs, threads)
+            pending = [run for run in runs if todo[run.run]]
+            loaded = skipping_bad_runs(
+                pending,
+                lambda run: load_policy(run.policy_path),
+                None if on_bad_run is None else skip,
+            )
+            protocol = _Protocol(episodes, seed, max_episode_steps, env_id, deterministic)
+            if jobs == 1:
+                for run, (policy, meta) in loaded:
+                    _evaluate_run(run, policy, meta, todo[run.run], protocol, path, bar)
+            else:
+                blocks_todo = [(run, block) for run, _ in loaded for block in todo[run.run]]
+                if blocks_todo:
+                    _evaluate_in_parallel(blocks_todo, protocol, path, bar, jobs, threads)
     return path
 
 

@@ -14,19 +14,22 @@ Resuming (the rules are :mod:`~terl_wrappers.analysis.robustness`'s): :func:`app
 writes a finished block in one synced write; :func:`finished_blocks` reads the CSV back, keeps
 what a rerun may keep and says which blocks are done; ``<csv>.settings.json``
 (:func:`settings_path`) records the evaluation settings, each perturbation's definition and each
-policy file's :func:`policy_fingerprint`.
+policy file's :func:`policy_fingerprint`; :func:`evaluation_lock` keeps a second evaluation from
+writing the same CSV at the same time.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import fcntl
 import hashlib
 import io
 import json
 import os
 import warnings
 from collections import defaultdict
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -95,6 +98,41 @@ def level_key(level: float) -> float:
 
 #: A block of the CSV: ``(run, perturbation, level key)``.
 BlockKey = tuple[str, str, float]
+
+
+class EvaluationInUse(RuntimeError):
+    """Another process is evaluating into the same CSV."""
+
+
+def lock_path(csv_path: str | os.PathLike[str]) -> Path:
+    """The lock file an evaluation holds while it writes ``csv_path``: ``<csv>.lock``."""
+    path = Path(csv_path)
+    return path.with_name(path.name + ".lock")
+
+
+@contextlib.contextmanager
+def evaluation_lock(csv_path: str | os.PathLike[str]) -> Iterator[None]:
+    """Hold ``<csv>.lock`` for the block: one evaluation writes a CSV at a time.
+
+    Two would both find a block missing and append it twice.
+
+    Raises:
+        EvaluationInUse: If another process holds it.
+    """
+    path = lock_path(csv_path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a") as handle:
+        try:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise EvaluationInUse(
+                f"another evaluation is writing {csv_path} (it holds {path}): let it finish, "
+                "or stop it and run again to go on from where it stopped"
+            ) from None
+        try:
+            yield
+        finally:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
 
 
 def block_key(r: EpisodeResult) -> BlockKey:
@@ -206,6 +244,34 @@ def _check_definitions(
         )
 
 
+def _without_repeats(path: Path, rows: list[EpisodeResult]) -> tuple[list[EpisodeResult], int]:
+    """``rows`` with each episode once, and how many repeats were dropped.
+
+    Raises:
+        ValueError: If an episode's repeats differ.
+    """
+    first: dict[tuple[str, str, float, int], EpisodeResult] = {}
+    kept = []
+    for r in rows:
+        key = (*block_key(r), r.episode)
+        if key not in first:
+            first[key] = r
+            kept.append(r)
+        elif first[key] != r:
+            raise ValueError(
+                f"{path}: episode {r.episode} of {r.run} {r.perturbation} {r.level:g} is written "
+                f"twice with different numbers ({first[key]} and {r}); delete one of the two rows"
+            )
+    repeated = len(rows) - len(kept)
+    if repeated:
+        warnings.warn(
+            f"{path}: {repeated} episode rows were written twice (two evaluations at once?); "
+            "keeping each once",
+            stacklevel=4,
+        )
+    return kept, repeated
+
+
 def finished_blocks(
     path: Path,
     wanted: set[BlockKey],
@@ -217,14 +283,17 @@ def finished_blocks(
     """The wanted blocks already complete in ``path``, evaluated with ``settings``.
 
     Rewrites the file without a torn last line, without the rows of wanted blocks that have
-    fewer than ``episodes`` episodes and without the rows of runs whose policy file is not the
-    one they were evaluated with (``policies``: run -> fingerprint); they are evaluated again.
-    Other blocks are kept as they are. Then records the settings, the definitions of the
-    ``perturbations`` (name -> definition) and the fingerprints.
+    fewer than ``episodes`` episodes, without the rows of runs whose policy file is not the
+    one they were evaluated with (``policies``: run -> fingerprint; they are evaluated again),
+    and without repeated rows (an episode written twice with the same numbers, as two
+    evaluations running at once before :func:`evaluation_lock` wrote them). Other blocks are
+    kept as they are. Then records the settings, the definitions of the ``perturbations``
+    (name -> definition) and the fingerprints.
 
     Raises:
         ValueError: If the CSV has rows evaluated with other settings, or no record of them,
-            or rows of a perturbation whose recorded definition is not the one given.
+            rows of a perturbation whose recorded definition is not the one given, or one
+            episode twice with different numbers.
     """
     record_path = settings_path(path)
     rows: list[EpisodeResult] = []
@@ -234,6 +303,7 @@ def finished_blocks(
     perturbations = dict(perturbations or {})
     if path.exists() and path.stat().st_size > 0:
         rows, torn = _read(path)
+    rows, repeated = _without_repeats(path, rows)
     if rows:
         record = _read_record(record_path, path)
         _check_settings(path, record["settings"], settings)
@@ -258,7 +328,7 @@ def finished_blocks(
     needed = set(range(episodes))
     finished = {key for key in wanted if needed <= episodes_of.get(key, set())}
     stale = {key for key in wanted if key in episodes_of and key not in finished}
-    if not rows or torn or stale or changed:
+    if not rows or torn or stale or changed or repeated:
         write_results(path, [r for r in rows if r.run not in changed and block_key(r) not in stale])
     # After the rows: a crash in between leaves old fingerprints, and the runs evaluated again.
     record = {
