@@ -10,8 +10,11 @@ says what it reads and writes. A *run* is a folder written by a training script
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
-from collections.abc import Callable, Collection, Sequence
+import threading
+from collections.abc import Callable, Collection, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -34,6 +37,30 @@ def _formatter(prog: str) -> argparse.HelpFormatter:
 def _count(rows: Sequence[Any]) -> str:
     runs = len({r.run for r in rows})
     return f"{len(rows)} episode{'s' * (len(rows) != 1)} of {runs} run{'s' * (runs != 1)}"
+
+
+class _Stop:
+    """Ctrl-C, or a SIGTERM (``kill``; a job started in the background ignores Ctrl-C's
+    SIGINT), as one ``KeyboardInterrupt``: the command stops cleanly either way."""
+
+    def __init__(self) -> None:
+        self.how = "interrupted"
+        self.exit_status = 128 + signal.SIGINT
+
+    @contextlib.contextmanager
+    def on_sigterm(self) -> Iterator[None]:
+        def stop(signum: int, frame: object) -> None:
+            self.how, self.exit_status = "stopped (SIGTERM)", 128 + signum
+            raise KeyboardInterrupt
+
+        if threading.current_thread() is not threading.main_thread():
+            yield  # only the main thread may set handlers
+            return
+        previous = signal.signal(signal.SIGTERM, stop)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGTERM, previous)
 
 
 class _SkippedRuns:
@@ -257,29 +284,31 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     grids = _evaluation_grid(args)
     skipped = _SkippedRuns("evaluate")
+    stop = _Stop()
     try:
-        path = evaluate_robustness(
-            args.runs,
-            grids,
-            episodes=args.episodes,
-            output=args.output,
-            seed=args.seed,
-            max_episode_steps=args.max_episode_steps,
-            env_id=args.env_id,
-            baseline=not args.no_baseline,
-            deterministic=not args.stochastic,
-            progress=not args.no_progress,
-            threads=args.torch_threads,
-            on_bad_run=skipped,
-            jobs=args.jobs,
-        )
+        with stop.on_sigterm():
+            path = evaluate_robustness(
+                args.runs,
+                grids,
+                episodes=args.episodes,
+                output=args.output,
+                seed=args.seed,
+                max_episode_steps=args.max_episode_steps,
+                env_id=args.env_id,
+                baseline=not args.no_baseline,
+                deterministic=not args.stochastic,
+                progress=not args.no_progress,
+                threads=args.torch_threads,
+                on_bad_run=skipped,
+                jobs=args.jobs,
+            )
     except KeyboardInterrupt:
         print(
-            f"terl evaluate: interrupted; the finished blocks are in {args.output}: run the "
+            f"terl evaluate: {stop.how}; the finished blocks are in {args.output}: run the "
             "same command again to evaluate the rest",
             file=sys.stderr,
         )
-        return 130
+        return stop.exit_status
     except EvaluationInUse as err:
         print(f"terl evaluate: error: {err}", file=sys.stderr)
         return EXIT_USAGE

@@ -7,6 +7,10 @@ import io
 import json
 import math
 import re
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -827,6 +831,27 @@ def test_one_evaluation_writes_a_csv_at_a_time_and_repeated_rows_are_kept_once(
         match=r"episode 1 of cheetah-run__sac__seed1 mass 0\.5 is written twice with different",
     ):
         robustness.evaluate_robustness(tmp_path / "runs", {"mass": [0.5]}, **kwargs)
+
+
+def test_a_killed_evaluation_stops_its_workers_and_keeps_its_finished_blocks(tmp_path):
+    _save_tiny_policy(tmp_path / "runs" / "cheetah-run__sac__seed1")
+    out = tmp_path / "robustness.csv"
+    levels = [str(0.5 + i / 10) for i in range(20)]
+    command = [sys.executable, "-m", "terl_wrappers.cli", "evaluate", str(tmp_path / "runs")]
+    command += ["--perturbations", "mass", "--mass-scales", *levels, "--episodes", "2"]
+    command += ["--max-episode-steps", "500", "--jobs", "2", "--no-progress", "-o", str(out)]
+    process = subprocess.Popen(command, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (out.exists() and len(out.read_text().splitlines()) > 1):
+        assert process.poll() is None and time.monotonic() < deadline, process.stderr.read()
+        time.sleep(0.2)
+    process.terminate()  # SIGTERM, as kill sends it
+    _, said = process.communicate(timeout=60)
+    assert process.returncode == 128 + signal.SIGTERM, said
+    assert f"stopped (SIGTERM); the finished blocks are in {out}: run the same command" in said
+    rows = robustness.read_results(out)
+    blocks = {(r.perturbation, r.level) for r in rows}
+    assert 0 < len(blocks) < 21 and len(rows) == 2 * len(blocks)  # whole blocks only
 
 
 def test_evaluate_robustness_skips_a_run_whose_policy_cannot_be_read(tmp_path):
