@@ -137,6 +137,6 @@ nav:
   - Results:
       - results.md
       - The walker study: results/study_walker.md
-      - "The confirmatory walker study: pre-registration": results/study_walker_confirm.md
+      - The confirmatory walker study: results/study_walker_confirm.md
       # The hook turns this entry into a section with one page per benchmarks/results/*.md.
       - Benchmarks: results/benchmarks/index.md

@@ -35,6 +35,7 @@ def study(mode: str, out: Path, archive: Path, first: Path) -> str:
         "CONFIRM_SB3_ARCHIVE": str(archive.parent / "archive_sb3"),
         "CONFIRM_EVALUATION_ARCHIVE": str(archive.parent / "evaluation"),
         "FIRST_STUDY_ARCHIVE": str(first),
+        "CONFIRM_RESULTS": str(archive.parent / "results"),
     }
     result = subprocess.run(
         ["bash", str(SCRIPT), mode, str(out)],
@@ -145,6 +146,40 @@ def test_the_evaluation_is_archived_as_far_as_it_goes_and_resumes_from_the_archi
     (evaluation / "robustness.csv").write_text(header)
     assert "robustness" not in study("archive", out, archive, first)
     assert len((kept / "robustness.csv").read_text().splitlines()) == 3
+
+
+def test_publish_copies_every_output_of_analyze_or_none(tmp_path):
+    out, archive, first = tmp_path / "out", tmp_path / "archive", tmp_path / "first"
+    evaluation = out / "evaluation"
+    names = ["primary.md", "first_study_check.txt"] + [
+        f"exploratory/{name}"
+        for name in (
+            "exploratory.md",
+            *(f"{f}.{e}" for f in ("degradation", "paper_aggregate") for e in ("png", "svg")),
+        )
+    ]
+    (evaluation / "exploratory").mkdir(parents=True)
+    for name in names[:-1]:
+        (evaluation / name).write_text(f"{name} of the analysis")
+    # One figure missing: nothing is published.
+    result = subprocess.run(
+        ["bash", str(SCRIPT), "publish", str(out)],
+        env={**os.environ, "CONFIRM_RESULTS": str(tmp_path / "results")},
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 1
+    assert "paper_aggregate.svg is missing; run `run.sh analyze" in result.stderr
+    assert not (tmp_path / "results").exists()
+
+    (evaluation / names[-1]).write_text("the last figure")
+    printed = study("publish", out, archive, first)
+    assert printed.splitlines() == [f"published {Path(n).name}" for n in names]
+    published = tmp_path / "results"
+    assert sorted(p.name for p in published.iterdir()) == sorted(Path(n).name for n in names)
+    assert (
+        published / "degradation.png"
+    ).read_text() == "exploratory/degradation.png of the analysis"
 
 
 def folder_size(folder: Path) -> str:

@@ -8,6 +8,7 @@
 #   bash studies/walker_confirm/run.sh levels [OUT]    # choose the study's levels from SAC alone
 #   bash studies/walker_confirm/run.sh evaluate [OUT]  # the protocol on every policy (resumable)
 #   bash studies/walker_confirm/run.sh analyze [OUT]   # H1-H3 (primary.md), then exploratory/
+#   bash studies/walker_confirm/run.sh publish [OUT]   # analyze's files onto the results page
 #
 # OUT defaults to ~/terl-study. The scripts' runs go to OUT/walker-confirm, two at a time, one
 # torch thread each, at nice 19, trained by a frozen copy (git archive) of the first study's
@@ -22,7 +23,7 @@
 # machine's folders written as OUT, REPO, ~; studies/walker_confirm/evaluation/ the evaluation's
 # CSVs as far as they go, so that an evaluation resumes from any machine too.
 # CONFIRM_ARCHIVE, CONFIRM_SB3_ARCHIVE, CONFIRM_EVALUATION_ARCHIVE and FIRST_STUDY_ARCHIVE name
-# other archive folders (the tests use them).
+# other archive folders, CONFIRM_RESULTS another folder for `publish` (the tests use them).
 set -euo pipefail
 # Functions (its own and studies/archive_lib.sh's), then one line that runs main: bash has read
 # them all before it runs anything, so editing the files while a study trains (hours) cannot
@@ -44,6 +45,8 @@ sb3_archive=${CONFIRM_SB3_ARCHIVE:-$repo/studies/walker_confirm/archive_sb3}
 first_archive=${FIRST_STUDY_ARCHIVE:-$repo/studies/walker/archive/walker}
 # The evaluation's files (their CSVs hold run names, no paths).
 evaluation_archive=${CONFIRM_EVALUATION_ARCHIVE:-$repo/studies/walker_confirm/evaluation}
+# The results page's copy of analyze's tables and figures.
+results_folder=${CONFIRM_RESULTS:-$repo/docs/results/study_walker_confirm}
 arms=(sac sac_terl sac_terl_alpha0)
 first_seeds=(1 2 3)
 
@@ -213,6 +216,25 @@ analyze() {
     "$repo/docs/results/study_walker/walker/robustness.csv" | tee "$folder/first_study_check.txt"
 }
 
+# Copies analyze's output into the results page's folder, all of it or nothing: a page must not
+# show figures of one analysis beside tables of another.
+publish() {
+  local folder=$1/evaluation name
+  local files=(primary.md first_study_check.txt exploratory/exploratory.md
+    exploratory/degradation.{png,svg} exploratory/paper_aggregate.{png,svg})
+  for name in "${files[@]}"; do
+    if [ ! -f "$folder/$name" ]; then
+      echo "run.sh publish: $folder/$name is missing; run \`run.sh analyze $1\` first" >&2
+      return 1
+    fi
+  done
+  mkdir -p "$results_folder"
+  for name in "${files[@]}"; do
+    cp "$folder/$name" "$results_folder/"
+    echo "published $(basename "$name")"
+  done
+}
+
 main() {
   local out=${2:-$HOME/terl-study}
   case "${1:-}" in
@@ -222,7 +244,11 @@ main() {
     levels) levels "$out" ;;
     evaluate) evaluate "$out" ;;
     analyze) analyze "$out" ;;
-    *) echo "usage: bash $0 {train|archive|restore|levels|evaluate|analyze} [OUT]" >&2; exit 2 ;;
+    publish) publish "$out" ;;
+    *)
+      echo "usage: bash $0 {train|archive|restore|levels|evaluate|analyze|publish} [OUT]" >&2
+      exit 2
+      ;;
   esac
 }
 
