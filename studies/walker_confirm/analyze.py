@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from terl_wrappers.analysis.compression import read_compression
-from terl_wrappers.analysis.robustness import BASELINE, read_results
+from terl_wrappers.analysis.robustness import BASELINE, EpisodeResult, read_results
 from terl_wrappers.analysis.stats import CONFIDENCE, difference_ci, holm, welch_p_greater
 
 #: Family-wise error rate of the primary family (one-sided; the 90% two-sided interval's ends).
@@ -86,25 +86,54 @@ def study_mass_levels(levels_json: Path) -> list[float]:
     return mass
 
 
+def episode_returns(
+    rows: Sequence[EpisodeResult],
+) -> dict[tuple[str, int], dict[tuple[str, float], list[float]]]:
+    """(method, seed) -> (perturbation, level to 12 digits) -> the block's episode returns.
+
+    Raises:
+        ValueError: If a run has no seed (each seed is one sample).
+    """
+    returns: dict[tuple[str, int], dict[tuple[str, float], list[float]]] = defaultdict(
+        lambda: defaultdict(list)
+    )
+    for r in rows:
+        if r.seed is None:
+            raise ValueError(f"run {r.run} has no seed")
+        returns[(r.method, r.seed)][(r.perturbation, round(r.level, 12))].append(r.episode_return)
+    return returns
+
+
+def bzip2_bytes(compression: Path) -> dict[tuple[str, int], float]:
+    """(method, seed) -> mean bzip2 bytes per trajectory over its 30 rolled-out trajectories.
+
+    Raises:
+        ValueError: If a row is not bzip2 at 1 decimal, or a run has other than 30 trajectories.
+    """
+    sizes: dict[tuple[str, int], list[int]] = defaultdict(list)
+    for c in read_compression(compression):
+        if c.algorithm != "bzip2" or c.decimals != 1:
+            raise ValueError(f"{compression}: {c.run} is {c.algorithm} at {c.decimals} decimals")
+        if c.seed is not None:
+            sizes[(c.method, c.seed)].append(c.compressed_bytes)
+    for (method, seed), values in sizes.items():
+        if len(values) != EPISODES:
+            raise ValueError(f"{compression}: {method} seed {seed} has {len(values)} trajectories")
+    return {run: float(np.mean(values)) for run, values in sizes.items()}
+
+
 def per_run_metrics(
     robustness: Path, compression: Path, mass_levels: Sequence[float]
 ) -> dict[str, dict[int, dict[str, float]]]:
     """Method -> seed -> {kept_mass, bzip2_bytes}: every run with all it needs.
 
     Raises:
-        ValueError: If a run lacks a study mass level or its baseline, has other than 30
-            episodes at one, or its compression rows are not bzip2 at 1 decimal.
+        ValueError: If a run has no seed, lacks a study mass level or its baseline, has other
+            than 30 episodes at one, or its compression rows are not bzip2 at 1 decimal.
     """
-    returns: dict[tuple[str, int], dict[tuple[str, float], list[float]]] = defaultdict(
-        lambda: defaultdict(list)
-    )
-    for r in read_results(robustness):
-        if r.seed is None:
-            raise ValueError(f"{robustness}: run {r.run} has no seed")
-        returns[(r.method, r.seed)][(r.perturbation, round(r.level, 12))].append(r.episode_return)
     wanted = [(BASELINE, 0.0)] + [("mass", round(level, 12)) for level in mass_levels]
     metrics: dict[str, dict[int, dict[str, float]]] = defaultdict(dict)
-    for (method, seed), blocks in sorted(returns.items()):
+    for (method, seed), blocks in sorted(episode_returns(read_results(robustness)).items()):
         problems = [
             f"{p} {level:g}: {len(blocks.get((p, level), []))} episodes"
             for p, level in wanted
@@ -117,16 +146,8 @@ def per_run_metrics(
         base = float(np.mean(blocks[(BASELINE, 0.0)]))
         kept = [100 * float(np.mean(blocks[key])) / base for key in wanted[1:]]
         metrics[method][seed] = {"kept_mass": float(np.mean(kept))}
-    sizes: dict[tuple[str, int], list[int]] = defaultdict(list)
-    for c in read_compression(compression):
-        if c.algorithm != "bzip2" or c.decimals != 1:
-            raise ValueError(f"{compression}: {c.run} is {c.algorithm} at {c.decimals} decimals")
-        if c.seed is not None:
-            sizes[(c.method, c.seed)].append(c.compressed_bytes)
-    for (method, seed), values in sizes.items():
-        if len(values) != EPISODES:
-            raise ValueError(f"{compression}: {method} seed {seed} has {len(values)} trajectories")
-        metrics[method].setdefault(seed, {})["bzip2_bytes"] = float(np.mean(values))
+    for (method, seed), size in bzip2_bytes(compression).items():
+        metrics[method].setdefault(seed, {})["bzip2_bytes"] = size
     return metrics
 
 

@@ -18,6 +18,7 @@ else "cannot be told". None of them is a confirmation. Written to FOLDER:
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
 import sys
@@ -28,13 +29,28 @@ from pathlib import Path
 
 import numpy as np
 
-from terl_wrappers.analysis.compression import read_compression
 from terl_wrappers.analysis.perturbations import PAPER_GRIDS
 from terl_wrappers.analysis.plots import plot_robustness
 from terl_wrappers.analysis.robustness import BASELINE, EpisodeResult, read_results
 from terl_wrappers.analysis.stats import CONFIDENCE, difference_ci, mean_ci
 
-EPISODES = 30
+
+def _load_analyze():
+    """analyze.py beside this file: the primary analysis, whose reading of the CSVs this shares.
+
+    It is a script, not a package module, so it is loaded by its path.
+    """
+    spec = importlib.util.spec_from_file_location(
+        "walker_confirm_analyze", Path(__file__).with_name("analyze.py")
+    )
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+analyze = _load_analyze()
+EPISODES = analyze.EPISODES
 #: The arms, in the page's order, and the pairs compared (method, baseline).
 ARMS = ("sac", "sac_terl", "sac_terl_alpha0", "sac_terl_strong", "sb3_sac", "sb3_sac_terl")
 PAIRS = (
@@ -104,17 +120,11 @@ def per_seed_values(
     """Arm -> seed -> metric key -> value, for every evaluated run.
 
     Raises:
-        ValueError: If a run lacks a level a metric needs, or has other than 30 episodes there.
+        ValueError: If a run has no seed, lacks a level a metric needs or has other than 30
+            episodes there, or its compression rows are not bzip2 at 1 decimal.
     """
-    returns: dict[tuple[str, int], dict[tuple[str, float], list[float]]] = defaultdict(
-        lambda: defaultdict(list)
-    )
-    for r in rows:
-        if r.seed is None:
-            raise ValueError(f"run {r.run} has no seed")
-        returns[(r.method, r.seed)][(r.perturbation, round(r.level, 12))].append(r.episode_return)
     values: dict[str, dict[int, dict[str, float]]] = defaultdict(dict)
-    for (method, seed), blocks in sorted(returns.items()):
+    for (method, seed), blocks in sorted(analyze.episode_returns(rows).items()):
         needed = {(BASELINE, 0.0)} | {b for m in metrics for b in m.blocks}
         problems = [
             f"{p} {level:g} ({len(blocks.get((p, level), []))} episodes)"
@@ -132,18 +142,8 @@ def per_seed_values(
                 kept = [100 * float(np.mean(blocks[b])) / base for b in m.blocks]
                 seed_values[m.key] = float(np.mean(kept))
         values[method][seed] = seed_values
-    sizes: dict[tuple[str, int], list[int]] = defaultdict(list)
-    for c in read_compression(compression):
-        if c.algorithm != "bzip2" or c.decimals != 1:
-            raise ValueError(f"{compression}: {c.run} is {c.algorithm} at {c.decimals} decimals")
-        if c.seed is not None:
-            sizes[(c.method, c.seed)].append(c.compressed_bytes)
-    for (method, seed), episode_sizes in sizes.items():
-        if len(episode_sizes) != EPISODES:
-            raise ValueError(
-                f"{compression}: {method} seed {seed} has {len(episode_sizes)} trajectories"
-            )
-        values[method].setdefault(seed, {})["bzip2_bytes"] = float(np.mean(episode_sizes))
+    for (method, seed), size in analyze.bzip2_bytes(compression).items():
+        values[method].setdefault(seed, {})["bzip2_bytes"] = size
     return values
 
 
