@@ -598,6 +598,14 @@ def test_robustness_and_compression_figures(results_csv, tmp_path):
     assert len(paths) == 1 and _is_png(paths[0])
 
 
+def test_a_figure_of_the_same_data_is_the_same_file(results_csv, tmp_path):
+    # No save date and no random element ids: a regenerated figure changes with its data only.
+    first = plots.plot_robustness(results_csv, tmp_path / "a", formats=["svg", "pdf", "png"])
+    again = plots.plot_robustness(results_csv, tmp_path / "b", formats=["svg", "pdf", "png"])
+    for a, b in zip(first, again, strict=True):
+        assert a.read_bytes() == b.read_bytes(), a.name
+
+
 def test_action_trajectory_figure(tmp_path):
     t = np.arange(60)
     for method in ("sac_terl", "sac"):

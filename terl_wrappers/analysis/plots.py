@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import matplotlib
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
@@ -64,6 +65,12 @@ def method_colors(methods: Sequence[str]) -> dict[str, str]:
     return colors
 
 
+#: The dates an SVG or PDF would record, left out, and a fixed salt for the SVG's element ids:
+#: the same data give the same file, so a regenerated figure changes only when its data do.
+_NO_DATES = {"svg": {"Date": None}, "pdf": {"CreationDate": None}}
+_SVG_SALT = "terl-wrappers"
+
+
 def _save(fig: Figure, output: str | os.PathLike[str], formats: Sequence[str]) -> list[Path]:
     if not formats:
         raise ValueError("formats must name at least one format (png, svg, pdf)")
@@ -74,7 +81,8 @@ def _save(fig: Figure, output: str | os.PathLike[str], formats: Sequence[str]) -
     paths = []
     for fmt in formats:
         path = base.with_name(f"{base.name}.{fmt}")
-        fig.savefig(path, dpi=150, bbox_inches="tight")
+        with matplotlib.rc_context({"svg.hashsalt": _SVG_SALT}):
+            fig.savefig(path, dpi=150, bbox_inches="tight", metadata=_NO_DATES.get(fmt))
         paths.append(path)
     return paths
 
