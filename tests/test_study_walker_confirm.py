@@ -370,8 +370,9 @@ def test_the_sb3_arm_keeps_the_first_studys_settings_and_its_behaviour_before_wa
     confirm.check_flags(REPO / "examples")  # sb3_study.py's parser takes every flag
 
 
-def test_exploratory_report_compares_the_pairs_on_study_and_paper_levels(tmp_path):
-    exploratory = load_module("exploratory")
+def exploratory_inputs(folder: Path) -> tuple[Path, Path, Path, list[str]]:
+    """levels.json, robustness and compression CSVs of sac (keeps 60%) and sac_terl (80%), seeds
+    1-3, at the study's and the paper's levels; and the robustness CSV's lines."""
     study_levels = {"mass": [0.2, 0.2, 0.46, 1.3, 1.5, 1.8], "action_noise": [0.52, 0.72, 0.96]}
     study_levels["obs_noise"] = [0.27, 0.37, 0.49]
     sides = ["mass_lighter"] * 3 + ["mass_heavier"] * 3
@@ -379,7 +380,7 @@ def test_exploratory_report_compares_the_pairs_on_study_and_paper_levels(tmp_pat
     chosen += [
         {"side": p, "level": lv} for p in ("action_noise", "obs_noise") for lv in study_levels[p]
     ]
-    levels = tmp_path / "levels.json"
+    levels = folder / "levels.json"
     levels.write_text(json.dumps(chosen))
     paper = {"mass": [0.5, 0.75, 1.25, 1.5], "action_noise": [0.05, 0.1, 0.15, 0.2, 0.25, 0.3]}
     paper["obs_noise"] = [0.02, 0.04, 0.06, 0.08, 0.1]
@@ -405,10 +406,15 @@ def test_exploratory_report_compares_the_pairs_on_study_and_paper_levels(tmp_pat
                 f"{run},walker-walk,{method},{seed},{e},1000,99000,{size},bzip2,1"
                 for e in range(30)
             ]
-    robustness, compression = tmp_path / "robustness.csv", tmp_path / "compression.csv"
+    robustness, compression = folder / "robustness.csv", folder / "compression.csv"
     robustness.write_text("\n".join(rows) + "\n")
     compression.write_text("\n".join(comp) + "\n")
+    return levels, robustness, compression, rows
 
+
+def test_exploratory_report_compares_the_pairs_on_study_and_paper_levels(tmp_path):
+    exploratory = load_module("exploratory")
+    levels, robustness, compression, rows = exploratory_inputs(tmp_path)
     metrics = exploratory.metrics_of(levels)
     values = exploratory.per_seed_values(exploratory.read_results(robustness), compression, metrics)
     # x0.2 counts twice, as in H1: (2 * 40 + 4 * 81) / 6 for sac_terl seed 3.
@@ -439,6 +445,72 @@ def test_exploratory_report_compares_the_pairs_on_study_and_paper_levels(tmp_pat
     robustness.write_text("\n".join(r for r in rows if ",obs_noise,0.49," not in r) + "\n")
     with pytest.raises(ValueError, match=r"sac seed 1 has not 30 episodes at: obs_noise 0.49 \(0"):
         exploratory.per_seed_values(exploratory.read_results(robustness), compression, metrics)
+
+
+def test_exploratory_report_adds_smoothness_and_bits_under_each_familys_predictor(tmp_path):
+    from terl_wrappers.analysis.predictability import RunBits, write_predictability
+    from terl_wrappers.analysis.smoothness import METRICS, SmoothnessResult, write_smoothness
+
+    exploratory = load_module("exploratory")
+    levels, robustness, compression, _ = exploratory_inputs(tmp_path)
+    smooth, episodes = [], {("sac", 0): 0.30, ("sac", 1): 0.32, ("sac_terl", 0): 0.20}
+    for method in ("sac", "sac_terl"):
+        for seed in (1, 2, 3):
+            run = f"walker-walk__{method}__seed{seed}"
+            for e in range(2):
+                # sac's CAPS is the mean of its two episodes, 0.31; sac_terl's is 0.20.
+                caps = episodes.get((method, e), 0.20)
+                values = dict.fromkeys(METRICS, 1.0) | {"caps_smoothness": caps + seed / 1000}
+                smooth.append(
+                    SmoothnessResult(run, "walker-walk", method, seed, e, 1000, 0.025, values)
+                )
+    write_smoothness(smooth, tmp_path / "smoothness.csv")
+    bits = [
+        RunBits(f"walker-walk__{m}__seed{s}", "walker-walk", m, s, float("nan"), b + s, 500)
+        for m, b in (("sac", 2.0), ("sac_terl", -4.0))
+        for s in (1, 2, 3)
+    ]
+    write_predictability(bits[:3], tmp_path / "scripts.csv")
+    write_predictability(bits[3:], tmp_path / "sb3.csv")
+    predictability = [tmp_path / "scripts.csv", tmp_path / "sb3.csv"]
+
+    text = exploratory.write_report(
+        robustness,
+        compression,
+        levels,
+        tmp_path / "report",
+        tmp_path / "smoothness.csv",
+        predictability,
+    )
+    cells = {
+        line.split(" | ")[2]: line
+        for line in text.splitlines()
+        if line.startswith("| `sac_terl` | `sac` |")
+    }
+    # Lower is more predictable, smoother: better.
+    assert (
+        "| -6 [-7.74, -4.26] | better |"
+        in cells["bits per step, shared predictor, final evaluation"]
+    )
+    assert "| -0.11 [-0.112, -0.108] | better |" in cells["CAPS smoothness, final evaluation"]
+    assert "| 0 [0, 0] | cannot be told" in cells["mean abs. action jerk, final evaluation"]
+    # One run under two families' predictors, or half of the inputs: refused.
+    write_predictability(bits[:1], tmp_path / "again.csv")
+    with pytest.raises(
+        ValueError, match=r"sac seed 1 is scored in .*scripts\.csv and .*again\.csv"
+    ):
+        exploratory.write_report(
+            robustness,
+            compression,
+            levels,
+            tmp_path / "report",
+            tmp_path / "smoothness.csv",
+            [*predictability, tmp_path / "again.csv"],
+        )
+    with pytest.raises(ValueError, match="give both"):
+        exploratory.write_report(
+            robustness, compression, levels, tmp_path / "report", tmp_path / "smoothness.csv"
+        )
 
 
 def test_the_check_against_the_first_study_counts_identical_episodes(tmp_path):

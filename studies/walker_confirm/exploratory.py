@@ -11,8 +11,15 @@ else "cannot be told". None of them is a confirmation. Written to FOLDER:
   aggregate, which on one task changes the scale only);
 - paper_aggregate.png/svg: the same at the paper's levels alone.
 
+With --smoothness and --predictability (added after the primary results were seen), the
+actions of each run's final training evaluation (eval_trajectories.npz, 10 episodes) join the
+metrics: four smoothness measures of `terl smoothness` and bits per step under a predictor
+shared by a family of arms (`terl predictability`, one CSV per family: the scripts' arms, the
+SB3 arms).
+
     python studies/walker_confirm/exploratory.py --robustness robustness.csv \\
-        --compression compression.csv --levels levels.json -o FOLDER
+        --compression compression.csv --levels levels.json -o FOLDER \\
+        [--smoothness smoothness.csv --predictability predictability.csv predictability_sb3.csv]
 """
 
 from __future__ import annotations
@@ -31,7 +38,9 @@ import numpy as np
 
 from terl_wrappers.analysis.perturbations import PAPER_GRIDS
 from terl_wrappers.analysis.plots import plot_robustness
+from terl_wrappers.analysis.predictability import read_predictability
 from terl_wrappers.analysis.robustness import BASELINE, EpisodeResult, read_results
+from terl_wrappers.analysis.smoothness import read_smoothness
 from terl_wrappers.analysis.stats import CONFIDENCE, difference_ci, mean_ci
 
 
@@ -112,6 +121,57 @@ def metrics_of(levels_json: Path) -> list[Metric]:
         ),
         Metric("bzip2_bytes", "bzip2 bytes per trajectory", False),
     ]
+
+
+#: The measures of the final evaluation's actions (terl smoothness), lower is smoother for each;
+#: its compression and periodicity measures are left out (bzip2 bytes are H2's, a period has no
+#: better direction).
+SMOOTHNESS = {
+    "caps_smoothness": "CAPS smoothness, final evaluation",
+    "mean_abs_delta": "mean abs. action change, final evaluation",
+    "mean_abs_jerk": "mean abs. action jerk, final evaluation",
+    "high_frequency_share": "high-frequency power share, final evaluation",
+}
+
+
+def trajectory_metrics() -> list[Metric]:
+    """Bits per step under the family's shared predictor, then :data:`SMOOTHNESS`."""
+    return [
+        Metric("shared_bits", "bits per step, shared predictor, final evaluation", False),
+        *(Metric(key, label, False) for key, label in SMOOTHNESS.items()),
+    ]
+
+
+def add_trajectory_values(
+    values: dict[str, dict[int, dict[str, float]]],
+    smoothness: Path,
+    predictability: Sequence[Path],
+) -> None:
+    """Each run's mean smoothness over its episodes and its shared bits, into ``values``.
+
+    Raises:
+        ValueError: If a run has no seed, or is scored in two predictability CSVs (two
+            families' predictors for one run).
+    """
+    episodes: dict[tuple[str, int], list[dict[str, float]]] = defaultdict(list)
+    for row in read_smoothness(smoothness):
+        if row.seed is None:
+            raise ValueError(f"{smoothness}: run {row.run} has no seed")
+        episodes[(row.method, row.seed)].append(row.values)
+    for (method, seed), rows in episodes.items():
+        run_values = values[method].setdefault(seed, {})
+        for key in SMOOTHNESS:
+            run_values[key] = float(np.mean([r[key] for r in rows]))
+    scored: dict[tuple[str, int], Path] = {}
+    for path in predictability:
+        for bits in read_predictability(path):
+            if bits.seed is None:
+                raise ValueError(f"{path}: run {bits.run} has no seed")
+            if (bits.method, bits.seed) in scored:
+                first = scored[(bits.method, bits.seed)]
+                raise ValueError(f"{bits.method} seed {bits.seed} is scored in {first} and {path}")
+            scored[(bits.method, bits.seed)] = path
+            values[bits.method].setdefault(bits.seed, {})["shared_bits"] = bits.shared_bits
 
 
 def per_seed_values(
@@ -247,11 +307,29 @@ def markdown(
     return "\n".join(lines) + "\n"
 
 
-def write_report(robustness: Path, compression: Path, levels_json: Path, folder: Path) -> str:
-    """exploratory.md and the two figures in ``folder``; returns the Markdown."""
+def write_report(
+    robustness: Path,
+    compression: Path,
+    levels_json: Path,
+    folder: Path,
+    smoothness: Path | None = None,
+    predictability: Sequence[Path] = (),
+) -> str:
+    """exploratory.md and the two figures in ``folder``; returns the Markdown.
+
+    Raises:
+        ValueError: If the CSVs lack what a metric needs, or only one of ``smoothness`` and
+            ``predictability`` is given.
+    """
+    if (smoothness is None) != (not predictability):
+        raise ValueError("give both the smoothness CSV and the predictability CSVs, or neither")
     metrics = metrics_of(levels_json)
     rows = read_results(robustness)
-    text = markdown(per_seed_values(rows, compression, metrics), metrics)
+    values = per_seed_values(rows, compression, metrics)
+    if smoothness is not None:
+        add_trajectory_values(values, smoothness, predictability)
+        metrics += trajectory_metrics()
+    text = markdown(values, metrics)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "exploratory.md").write_text(text)
     plot_robustness(rows, folder / "degradation")
@@ -273,12 +351,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--compression", type=Path, required=True, help="terl compress's CSV")
     parser.add_argument("--levels", type=Path, required=True, help="levels.json of levels.py")
     parser.add_argument("-o", "--output", type=Path, required=True, help="the report's folder")
+    parser.add_argument("--smoothness", type=Path, help="terl smoothness's CSV (exploratory)")
+    parser.add_argument(
+        "--predictability",
+        type=Path,
+        nargs="+",
+        default=[],
+        help="terl predictability's CSVs, one per family of arms sharing a predictor",
+    )
     args = parser.parse_args(argv)
-    for path in (args.robustness, args.compression, args.levels):
+    given = [args.robustness, args.compression, args.levels, *args.predictability]
+    for path in given + ([args.smoothness] if args.smoothness else []):
         if not path.is_file():
             parser.error(f"{path}: no such file")
     try:
-        text = write_report(args.robustness, args.compression, args.levels, args.output)
+        text = write_report(
+            args.robustness,
+            args.compression,
+            args.levels,
+            args.output,
+            args.smoothness,
+            args.predictability,
+        )
     except ValueError as err:
         parser.error(str(err))
     sys.stdout.write(text)

@@ -73,38 +73,45 @@ copy_files() {
   done
 }
 
+# The evaluation's CSVs that are written whole once their command ends (robustness.csv, by
+# contrast, grows block by block).
+whole_csvs=(compression.csv smoothness.csv predictability.csv predictability_sb3.csv)
+
 # archive_evaluation FOLDER: keep the evaluation if it has got further than the archive (more
 # episode rows; a CSV caught while a block is appended may end in a torn line, which `terl
-# evaluate` drops, evaluating that block again), and the compression CSV once it is written.
+# evaluate` drops, evaluating that block again), and each whole CSV once it is written.
 archive_evaluation() {
-  local folder=$1
+  local folder=$1 name
   if [ "$(lines "$folder/robustness.csv")" -gt "$(lines "$evaluation_archive/robustness.csv")" ]
   then
     copy_files "$folder" "$evaluation_archive" commit.txt robustness.csv \
       robustness.csv.settings.json
     echo "archived evaluation/robustness.csv ($(lines "$folder/robustness.csv") lines)"
   fi
-  if [ -f "$folder/compression.csv" ] &&
-    ! cmp -s "$folder/compression.csv" "$evaluation_archive/compression.csv"; then
-    copy_files "$folder" "$evaluation_archive" compression.csv
-    echo "archived evaluation/compression.csv"
-  fi
+  for name in "${whole_csvs[@]}"; do
+    if [ -f "$folder/$name" ] && ! cmp -s "$folder/$name" "$evaluation_archive/$name"; then
+      copy_files "$folder" "$evaluation_archive" "$name"
+      echo "archived evaluation/$name"
+    fi
+  done
 }
 
 # restore_evaluation FOLDER: bring back the archived evaluation where it has got further than
 # FOLDER's, so that `evaluate` goes on from where the archive stands.
 restore_evaluation() {
-  local folder=$1
+  local folder=$1 name
   if [ "$(lines "$evaluation_archive/robustness.csv")" -gt "$(lines "$folder/robustness.csv")" ]
   then
     copy_files "$evaluation_archive" "$folder" commit.txt robustness.csv \
       robustness.csv.settings.json
     echo "restored evaluation/robustness.csv ($(lines "$folder/robustness.csv") lines)"
   fi
-  if [ -f "$evaluation_archive/compression.csv" ] && [ ! -f "$folder/compression.csv" ]; then
-    copy_files "$evaluation_archive" "$folder" compression.csv
-    echo "restored evaluation/compression.csv"
-  fi
+  for name in "${whole_csvs[@]}"; do
+    if [ -f "$evaluation_archive/$name" ] && [ ! -f "$folder/$name" ]; then
+      copy_files "$evaluation_archive" "$folder" "$name"
+      echo "restored evaluation/$name"
+    fi
+  done
 }
 
 restore_archived_runs() {
@@ -179,7 +186,7 @@ terl_with() {
 # evaluated when `evaluate` runs again (it may run while `train` does). Archive as it goes:
 # `archive` keeps the CSVs as far as they are.
 evaluate() {
-  local out=$1 folder=$1/evaluation runs=() run
+  local out=$1 folder=$1/evaluation script_runs=() sb3_runs=() runs run
   mkdir -p "$folder"
   # One evaluation at a time: two would append the same blocks to one CSV.
   exec 9>"$folder/.evaluate.lock"
@@ -190,10 +197,13 @@ evaluate() {
   restore_archived_work "$out" >/dev/null
   git -C "$repo" rev-parse "$EVAL_COMMIT" >"$folder/commit.txt"
   # The finished runs: the three main arms, the strong arm and (exploratory) the SB3 arm.
-  for run in "$out"/walker-confirm/runs/*/ "$first_archive"/walker-walk__sac_terl_strong__seed*/ \
-    "$out"/walker-confirm-sb3/runs/*/; do
-    [ -f "$run/summary.json" ] && runs+=("$run")
+  for run in "$out"/walker-confirm/runs/*/ "$first_archive"/walker-walk__sac_terl_strong__seed*/; do
+    [ -f "$run/summary.json" ] && script_runs+=("$run")
   done
+  for run in "$out"/walker-confirm-sb3/runs/*/; do
+    [ -f "$run/summary.json" ] && sb3_runs+=("$run")
+  done
+  runs=("${script_runs[@]}" "${sb3_runs[@]}")
   terl_with "$out" evaluate "${runs[@]}" \
     --mass-scales 0.2 0.46 0.5 0.75 1.25 1.3 1.5 1.8 \
     --action-sigmas 0.05 0.1 0.15 0.2 0.25 0.3 0.52 0.72 0.96 \
@@ -201,6 +211,15 @@ evaluate() {
     --episodes 30 --seed 0 --no-progress --jobs "$EVAL_JOBS" -o "$folder/robustness.csv"
   terl_with "$out" compress "${runs[@]}" --rollout-episodes 30 \
     --seed 0 --decimals 1 --algorithm bzip2 -o "$folder/compression.csv"
+  # Exploratory, added after the primary results were seen: the actions of each run's final
+  # training evaluation, their smoothness and their bits per step under one predictor shared
+  # by the scripts' arms and another shared by the SB3 arms (the pairs compared are within a
+  # family, and one arm's runs must not train the other family's predictor).
+  terl_with "$out" smoothness "${runs[@]}" -o "$folder/smoothness.csv"
+  terl_with "$out" predictability "${script_runs[@]}" --seed 0 -o "$folder/predictability.csv"
+  if [ ${#sb3_runs[@]} -gt 0 ]; then
+    terl_with "$out" predictability "${sb3_runs[@]}" --seed 0 -o "$folder/predictability_sb3.csv"
+  fi
 }
 
 # H1-H3 as pre-registered (primary.md), then the exploratory comparisons, per-seed tables and
@@ -210,8 +229,15 @@ analyze() {
   local folder=$1/evaluation levels=$repo/studies/walker_confirm/levels/levels.json
   python "$repo/studies/walker_confirm/analyze.py" --robustness "$folder/robustness.csv" \
     --compression "$folder/compression.csv" --levels "$levels" -o "$folder/primary.md"
+  local trajectories=()
+  if [ -f "$folder/smoothness.csv" ] && [ -f "$folder/predictability.csv" ]; then
+    trajectories=(--smoothness "$folder/smoothness.csv" --predictability
+      "$folder/predictability.csv")
+    [ -f "$folder/predictability_sb3.csv" ] && trajectories+=("$folder/predictability_sb3.csv")
+  fi
   python "$repo/studies/walker_confirm/exploratory.py" --robustness "$folder/robustness.csv" \
-    --compression "$folder/compression.csv" --levels "$levels" -o "$folder/exploratory" >/dev/null
+    --compression "$folder/compression.csv" --levels "$levels" -o "$folder/exploratory" \
+    "${trajectories[@]}" >/dev/null
   python "$repo/studies/walker_confirm/check_first_study.py" "$folder/robustness.csv" \
     "$repo/docs/results/study_walker/walker/robustness.csv" | tee "$folder/first_study_check.txt"
 }
