@@ -182,6 +182,52 @@ def test_publish_copies_every_output_of_analyze_or_none(tmp_path):
     ).read_text() == "exploratory/degradation.png of the analysis"
 
 
+# run.sh's functions with a fake `terl_with` (the frozen terl CLI): one row per run folder it
+# is given, each call logged.
+FAKE_TERL = """
+source <(sed '$d' "$0")
+terl_with() {
+  local out=$1 csv="" arg runs=()
+  shift
+  while [ $# -gt 0 ]; do
+    if [ "$1" = -o ]; then csv=$2; shift; elif [ -d "$1" ]; then runs+=("$(basename "$1")"); fi
+    shift
+  done
+  echo "${runs[*]}" >>"$out/calls"
+  { echo "run,x"; for arg in "${runs[@]}"; do echo "$arg,$(wc -l <"$out/calls")"; done; } >"$csv"
+}
+"""
+
+
+def run_functions(commands: str) -> None:
+    subprocess.run(["bash", "-c", FAKE_TERL + commands, str(SCRIPT)], check=True)
+
+
+def test_evaluate_computes_rows_only_for_runs_without_them(tmp_path):
+    for run in ("a", "b", "c"):
+        (tmp_path / "runs" / run).mkdir(parents=True)
+    d, csv = tmp_path, tmp_path / "compression.csv"
+    add = f"add_runs {d} {csv} compress --seed 0 -- {d}/runs/a/ {d}/runs/b/"
+    run_functions(f"{add}\n{add} {d}/runs/c/\n{add} {d}/runs/c/\n")
+    # Rows once written are kept (the second call's rows carry its number): c is added alone.
+    assert (d / "calls").read_text() == "a b\nc\n"
+    assert csv.read_text() == "run,x\na,1\nb,1\nc,2\n"
+    assert sorted(p.name for p in d.iterdir()) == ["calls", "compression.csv", "runs"]
+
+
+def test_a_familys_predictor_is_trained_again_only_when_its_runs_change(tmp_path):
+    for run in ("a", "b", "c"):
+        (tmp_path / "runs" / run).mkdir(parents=True)
+    d, csv = tmp_path, tmp_path / "predictability.csv"
+    run_functions(
+        f"score_family {d} {csv} {d}/runs/a/ {d}/runs/b/\n"
+        f"score_family {d} {csv} {d}/runs/b/ {d}/runs/a/\n"  # the same family
+        f"score_family {d} {csv} {d}/runs/a/ {d}/runs/b/ {d}/runs/c/\n"
+    )
+    assert (d / "calls").read_text() == "a b\na b c\n"
+    assert csv.read_text() == "run,x\na,2\nb,2\nc,2\n"
+
+
 def folder_size(folder: Path) -> str:
     return subprocess.run(
         ["du", "-sh", str(folder)], capture_output=True, text=True, check=True

@@ -179,6 +179,50 @@ terl_with() {
     python -c "from terl_wrappers.cli import main; raise SystemExit(main())" "$@"
 }
 
+# has_run CSV RUN: whether a results CSV (its first column the run's name) has a row of RUN.
+has_run() {
+  [ -f "$1" ] &&
+    awk -F, -v run="$(basename "$2")" '$1 == run { found = 1; exit } END { exit !found }' "$1"
+}
+
+# add_runs OUT CSV COMMAND [OPTION...] -- RUN...: the frozen `terl COMMAND` on the runs that
+# CSV has no row of, their rows added to it. Rows once written are kept: a policy rolled out on
+# another machine gives other trajectories (the study page's check), so computing them again
+# there would change data already analysed.
+add_runs() {
+  local out=$1 csv=$2 command=$3 options=() missing=() run
+  shift 3
+  while [ "$1" != -- ]; do
+    options+=("$1")
+    shift
+  done
+  shift
+  for run in "$@"; do
+    has_run "$csv" "$run" || missing+=("$run")
+  done
+  [ ${#missing[@]} -gt 0 ] || return 0
+  terl_with "$out" "$command" "${missing[@]}" "${options[@]}" -o "$csv.new"
+  if [ -f "$csv" ]; then
+    { cat "$csv"; tail -n +2 "$csv.new"; } >"$csv.partial"
+    rm "$csv.new"
+  else
+    mv "$csv.new" "$csv.partial"
+  fi
+  mv "$csv.partial" "$csv"
+}
+
+# score_family OUT CSV RUN...: bits per step under one predictor shared by RUN..., computed
+# again only when the family's runs differ from the CSV's (a predictor trained on other runs is
+# another predictor).
+score_family() {
+  local out=$1 csv=$2 wanted scored=""
+  shift 2
+  wanted=$(for run in "$@"; do basename "$run"; done | sort)
+  if [ -f "$csv" ]; then scored=$(tail -n +2 "$csv" | cut -d, -f1 | sort); fi
+  [ "$wanted" != "$scored" ] || return 0
+  terl_with "$out" predictability "$@" --seed 0 -o "$csv"
+}
+
 # The protocol (docs/results/study_walker_confirm.md, "The evaluation"): every trained policy
 # at the study levels (studies/walker_confirm/levels/levels.json) and the paper's, 30 episodes
 # each, reset seeds 0-29; 30 rolled-out trajectories for bzip2. Resumable: terl evaluate keeps
@@ -209,16 +253,16 @@ evaluate() {
     --action-sigmas 0.05 0.1 0.15 0.2 0.25 0.3 0.52 0.72 0.96 \
     --obs-sigmas 0.02 0.04 0.06 0.08 0.1 0.27 0.37 0.49 \
     --episodes 30 --seed 0 --no-progress --jobs "$EVAL_JOBS" -o "$folder/robustness.csv"
-  terl_with "$out" compress "${runs[@]}" --rollout-episodes 30 \
-    --seed 0 --decimals 1 --algorithm bzip2 -o "$folder/compression.csv"
+  add_runs "$out" "$folder/compression.csv" compress --rollout-episodes 30 --seed 0 \
+    --decimals 1 --algorithm bzip2 -- "${runs[@]}"
   # Exploratory, added after the primary results were seen: the actions of each run's final
   # training evaluation, their smoothness and their bits per step under one predictor shared
   # by the scripts' arms and another shared by the SB3 arms (the pairs compared are within a
   # family, and one arm's runs must not train the other family's predictor).
-  terl_with "$out" smoothness "${runs[@]}" -o "$folder/smoothness.csv"
-  terl_with "$out" predictability "${script_runs[@]}" --seed 0 -o "$folder/predictability.csv"
+  add_runs "$out" "$folder/smoothness.csv" smoothness -- "${runs[@]}"
+  score_family "$out" "$folder/predictability.csv" "${script_runs[@]}"
   if [ ${#sb3_runs[@]} -gt 0 ]; then
-    terl_with "$out" predictability "${sb3_runs[@]}" --seed 0 -o "$folder/predictability_sb3.csv"
+    score_family "$out" "$folder/predictability_sb3.csv" "${sb3_runs[@]}"
   fi
 }
 
