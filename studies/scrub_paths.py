@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -76,8 +77,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not sep or not old:
             parser.error(f"--replace takes OLD=NEW, got {pair!r}")
         replacements.append((old.encode(), new.encode()))
-    for path in args.files:
-        scrub(path, replacements)
+    try:
+        for path in args.files:
+            scrub(path, replacements)
+    except ModuleNotFoundError as err:
+        # The python found first is not the project's (e.g. its virtual environment is off).
+        parser.error(
+            f"{err.name} is missing from {sys.executable}: run it in the project's environment "
+            "(e.g. with its virtual environment activated)"
+        )
     return 0
 
 

@@ -180,3 +180,25 @@ def test_claims_without_a_report_say_where_they_looked(tmp_path, capsys):
         load_claims_script().main([str(tmp_path)])
     assert exit_.value.code == 2
     assert f"no report under {tmp_path}/walker/report" in capsys.readouterr().err
+
+
+def test_scrubbing_with_a_python_lacking_tensorboard_says_so(tmp_path, monkeypatch, capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "scrub_paths", REPO / "studies" / "scrub_paths.py"
+    )
+    scrub_paths = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(scrub_paths)
+    writer = SummaryWriter(str(tmp_path))
+    writer.add_text("args", "trained in /machine/folder")
+    writer.close()
+    events = next(tmp_path.glob("events.out.tfevents.*"))
+    # As if tensorboard were not installed (the tests' own imports loaded some of it).
+    loader = "tensorboard.backend.event_processing.event_file_loader"
+    monkeypatch.setitem(sys.modules, loader, None)
+    with pytest.raises(SystemExit) as exit_info:
+        scrub_paths.main(["--replace", "/machine/folder=OUT", str(events)])
+    assert exit_info.value.code == 2
+    assert f"{loader} is missing from {sys.executable}" in capsys.readouterr().err
+    assert "trained in /machine/folder" in events.read_bytes().decode(errors="replace")
