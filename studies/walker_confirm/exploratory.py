@@ -40,7 +40,7 @@ from terl_wrappers.analysis.perturbations import PAPER_GRIDS
 from terl_wrappers.analysis.plots import plot_robustness
 from terl_wrappers.analysis.predictability import read_predictability
 from terl_wrappers.analysis.robustness import BASELINE, EpisodeResult, read_results
-from terl_wrappers.analysis.smoothness import read_smoothness
+from terl_wrappers.analysis.smoothness import read_smoothness, run_means
 from terl_wrappers.analysis.stats import CONFIDENCE, difference_ci, mean_ci
 
 
@@ -153,15 +153,10 @@ def add_trajectory_values(
         ValueError: If a run has no seed, or is scored in two predictability CSVs (two
             families' predictors for one run).
     """
-    episodes: dict[tuple[str, int], list[dict[str, float]]] = defaultdict(list)
-    for row in read_smoothness(smoothness):
-        if row.seed is None:
-            raise ValueError(f"{smoothness}: run {row.run} has no seed")
-        episodes[(row.method, row.seed)].append(row.values)
-    for (method, seed), rows in episodes.items():
-        run_values = values[method].setdefault(seed, {})
-        for key in SMOOTHNESS:
-            run_values[key] = float(np.mean([r[key] for r in rows]))
+    for (_, method, run, seed), means in run_means(read_smoothness(smoothness)).items():
+        if seed is None:
+            raise ValueError(f"{smoothness}: run {run} has no seed")
+        values[method].setdefault(seed, {}).update({key: means[key] for key in SMOOTHNESS})
     scored: dict[tuple[str, int], Path] = {}
     for path in predictability:
         for bits in read_predictability(path):

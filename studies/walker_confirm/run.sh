@@ -204,11 +204,11 @@ add_runs() {
   terl_with "$out" "$command" "${missing[@]}" "${options[@]}" -o "$csv.new"
   if [ -f "$csv" ]; then
     { cat "$csv"; tail -n +2 "$csv.new"; } >"$csv.partial"
+    mv "$csv.partial" "$csv"
     rm "$csv.new"
   else
-    mv "$csv.new" "$csv.partial"
+    mv "$csv.new" "$csv"
   fi
-  mv "$csv.partial" "$csv"
 }
 
 # score_family OUT CSV RUN...: bits per step under one predictor shared by RUN..., computed

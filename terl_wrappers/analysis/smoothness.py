@@ -355,6 +355,32 @@ def measure_smoothness(
     return write_smoothness(rows, output)
 
 
+def run_means(
+    results: Sequence[SmoothnessResult],
+) -> dict[tuple[str, str, str, int | None], dict[str, float]]:
+    """Each run's mean of every measure over its episodes.
+
+    Returns:
+        ``(task, method, run, seed) -> measure -> mean``, runs in the order they first appear.
+
+    Example:
+        >>> rows = [
+        ...     SmoothnessResult("r1", "walker-walk", "sac", 1, e, 10, 0.025,
+        ...                      dict.fromkeys(METRICS, float(e)))
+        ...     for e in (0, 1)
+        ... ]
+        >>> run_means(rows)[("walker-walk", "sac", "r1", 1)]["caps_smoothness"]
+        0.5
+    """
+    episodes: dict[tuple[str, str, str, int | None], list[SmoothnessResult]] = defaultdict(list)
+    for r in results:
+        episodes[(r.task, r.method, r.run, r.seed)].append(r)
+    return {
+        key: {name: float(np.mean([r.values[name] for r in rows])) for name in METRICS}
+        for key, rows in episodes.items()
+    }
+
+
 Summary = dict[str, dict[str, dict[str, tuple[float, float, int]]]]
 """Metric -> task -> method -> ``(mean over runs, CI half-width, runs)``."""
 
@@ -384,16 +410,13 @@ def smoothness_summary(
     from terl_wrappers.analysis.stats import CONFIDENCE, mean_ci
 
     level = CONFIDENCE if confidence is None else confidence
-    per_run: dict[tuple[str, str, str], list[SmoothnessResult]] = defaultdict(list)
-    for r in results:
-        per_run[(r.task, r.method, r.run)].append(r)
     summary: Summary = {name: defaultdict(dict) for name in METRICS}
-    groups: dict[tuple[str, str], list[list[SmoothnessResult]]] = defaultdict(list)
-    for (task, method, _), rows in per_run.items():
-        groups[(task, method)].append(rows)
+    groups: dict[tuple[str, str], list[dict[str, float]]] = defaultdict(list)
+    for (task, method, _, _), means in run_means(results).items():
+        groups[(task, method)].append(means)
     for (task, method), runs in groups.items():
         for name in METRICS:
-            mean, half = mean_ci([np.mean([r.values[name] for r in rows]) for rows in runs], level)
+            mean, half = mean_ci([means[name] for means in runs], level)
             summary[name][task][method] = (float(mean), float(half), len(runs))
     return {name: dict(per_task) for name, per_task in summary.items()}
 
